@@ -1,0 +1,3 @@
+from kpiod.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,40 @@
+"""The `kpiod` command line: one subcommand per job, each in the module that owns the job.
+
+Exit codes: 0 success, 1 a comparison failed (replay), 2 bad input (config, model, scenario,
+arguments), other values for faults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+import kpiod
+
+# subcommand → (module, one-line help); each module defines `add_arguments(parser)` and `run(args)`
+COMMANDS: dict[str, tuple[str, str]] = {}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="kpiod", description=kpiod.__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"kpiod {kpiod.__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    module = importlib.import_module(COMMANDS[args.command][0])
+    return int(module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

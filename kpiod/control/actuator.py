@@ -1,0 +1,214 @@
+"""The actuator stage: generalised force ↔ ArduSub sticks ↔ PWM, with saturation flags.
+
+The controllers work in generalised force u = [X N, Y N, Z N, N N·m] (body FRD, docs/architecture.md);
+ArduSub takes sticks. This module owns the mapping both ways (design §4):
+
+- forward model `force_from_sticks(s)`: the force the vehicle really gets for sticks s — ArduSub's
+  mixer (its horizontal-group scaling included), PWM = 1500 + 400·output, the T200 curve (deadband,
+  asymmetric branches) and the allocation matrix;
+- inverse `sticks_from_force(u)`: per axis the inverse of the single-axis force curve, then the
+  projection onto what ArduSub can do — sticks clipped to [−1, 1] and the yaw/forward/lateral group
+  pre-scaled exactly as ArduSub would scale it — and saturation flags per axis;
+- `apply(u_req)`: both at once; returns the sticks to send and writes the force actually applied,
+  which the controller must be told (its predictors propagate it, its integrators respect the flags).
+
+Modes. MANUAL: every stick is thrust (yaw stick → N through the mixer). STABILIZE (default): ch3, ch5,
+ch6 are thrust; ch4 is a yaw-rate demand, so the yaw component is a nominal torque N = N_max·d, d the
+demanded fraction of the maximum rate after ArduSub's 40 µs yaw dead zone, N_max the single-axis yaw
+moment at full stick — an effort proxy the Koopman model learns. The dead zone is pre-compensated so
+that d is continuous in the command.
+
+Sticks are ArduSub-normalised: s ∈ [−1, 1], PWM = 1500 + 400·s; heave +1 = up (Z < 0).
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_left
+
+import numpy as np
+
+from kpiod.vehicle import ALLOCATION, MOTOR_FACTORS, T200
+
+SURGE, SWAY, HEAVE, YAW = 0, 1, 2, 3
+MODES = ("stabilize", "manual")
+YAW_DEAD_ZONE = 40.0 / 400.0
+"""ArduSub's yaw pilot dead zone (40 µs of 400) as a stick fraction (STABILIZE rate demand)."""
+
+# factor columns of vehicle.MOTOR_FACTORS for (surge, sway, heave, yaw)
+_COLUMN = (4, 5, 3, 2)
+_FORCE_ROW = (0, 1, 2, 5)  # X, Y, Z, N rows of the allocation matrix
+
+
+def _interp(x: float, xs: list[float], ys: list[float]) -> float:
+    """Piecewise-linear interpolation on increasing xs, clamped at the ends (pure floats)."""
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[-1]:
+        return ys[-1]
+    i = bisect_left(xs, x)
+    x0, x1 = xs[i - 1], xs[i]
+    return ys[i - 1] + (ys[i] - ys[i - 1]) * (x - x0) / (x1 - x0)
+
+
+class RcActuator:
+    """Force ↔ stick mapping for the RC-override / MANUAL_CONTROL output path (one vehicle, one mode)."""
+
+    def __init__(self, mode: str = "stabilize", battery_v: float = 16.0):
+        if mode not in MODES:
+            raise ValueError(f"actuator mode must be one of {MODES}, got {mode!r}")
+        self.mode = mode
+        self.t200 = T200(battery_v)
+        self._pwm = [float(p) for p in self.t200.pwm_us]
+        self._thrust = [float(f) for f in self.t200.force_n]
+        self._factors = [[float(v) for v in row] for row in MOTOR_FACTORS]
+        self._alloc = [[float(v) for v in ALLOCATION[r]] for r in _FORCE_ROW]
+        self.yaw_torque_max = self._single_axis_force(YAW, 1.0, physical=True)
+        """N_max: the yaw moment of the horizontal group at full single-axis stick (N·m)."""
+        grid = [i / 400.0 for i in range(0, 401)]
+        self._positive = [self._branch(a, grid) for a in range(4)]
+        self._negative = [self._branch(a, [-s for s in grid]) for a in range(4)]
+        ends = [(self._single_axis_force(a, -1.0), self._single_axis_force(a, 1.0)) for a in range(4)]
+        self.force_min = np.array([min(e) for e in ends])
+        """Most negative single-axis force per axis (N, N·m)."""
+        self.force_max = np.array([max(e) for e in ends])
+        """Most positive single-axis force per axis (N, N·m)."""
+        self._up = [e[1] > 0.0 for e in ends]  # does a positive stick give a positive force?
+        outputs = [i / 400.0 for i in range(0, 401)]
+        self._thrust_fwd = self._thrust_branch(outputs)
+        self._thrust_rev = self._thrust_branch([-o for o in outputs])
+        th = ALLOCATION[np.ix_((0, 1, 5), range(4))]  # X, Y, N rows of the horizontal thrusters
+        self._h_pinv = [[float(v) for v in row] for row in np.linalg.pinv(th)]
+        self._sticks = np.zeros(4)
+        self._motor = [0.0] * 8
+
+    # --- forward model ---------------------------------------------------------------------
+    def _thruster_force(self, output: float) -> float:
+        return _interp(1500.0 + 400.0 * min(max(output, -1.0), 1.0), self._pwm, self._thrust)
+
+    def _single_axis_force(self, axis: int, s: float, physical: bool = False) -> float:
+        if axis == YAW and self.mode == "stabilize" and not physical:
+            return self.yaw_torque_max * self.yaw_demand(s)
+        col, row = _COLUMN[axis], self._alloc[axis]
+        return sum(row[i] * self._thruster_force(self._factors[i][col] * s) for i in range(8))
+
+    @staticmethod
+    def yaw_demand(s: float) -> float:
+        """STABILIZE yaw-rate demand as a fraction of the maximum rate, after the 40 µs dead zone."""
+        a = abs(s)
+        if a <= YAW_DEAD_ZONE:
+            return 0.0
+        return math.copysign(min((a - YAW_DEAD_ZONE) / (1.0 - YAW_DEAD_ZONE), 1.0), s)
+
+    def force_from_sticks(self, sticks, out: np.ndarray) -> np.ndarray:
+        """Generalised force (X, Y, Z N; N N·m) the vehicle gets for sticks (surge, sway, heave, yaw).
+
+        ArduSub's mixer: the yaw/forward/lateral group is divided by max(1, max|group|) (in
+        STABILIZE the yaw stick stands in for the rate loop's output in that group), the
+        roll/pitch/throttle group is throttle only (the attitude loop's small outputs are ignored).
+        """
+        fwd, lat, thr, yaw = (float(sticks[0]), float(sticks[1]), float(sticks[2]),
+                              float(sticks[3]))
+        f = self._factors
+        manual = self.mode == "manual"
+        yfl_max = 1.0
+        for i in range(4):
+            g = abs(yaw * f[i][2] + fwd * f[i][4] + lat * f[i][5])
+            yfl_max = g if g > yfl_max else yfl_max
+        yaw_mix = yaw if manual else 0.0
+        rpt_max = max(1.0, abs(thr))
+        motor = self._motor
+        for i in range(8):
+            yfl = (yaw_mix * f[i][2] + fwd * f[i][4] + lat * f[i][5]) / yfl_max
+            motor[i] = self._thruster_force(yfl + thr * f[i][3] / rpt_max)
+        for k in range(3 if not manual else 4):
+            row = self._alloc[k]
+            out[k] = sum(row[i] * motor[i] for i in range(8))
+        if not manual:
+            out[YAW] = self.yaw_torque_max * self.yaw_demand(yaw) / yfl_max
+        return out
+
+    # --- inverse ---------------------------------------------------------------------------
+    @staticmethod
+    def _monotone(xs: list[float], ys: list[float]) -> tuple[list[float], list[float]]:
+        """(|x|, y) from the last zero of |x| on, |x| strictly increasing: the deadband is jumped."""
+        mags = [abs(x) for x in xs]
+        edge = max(i for i, m in enumerate(mags) if m == 0.0)
+        x_tab, y_tab = [0.0], [ys[edge]]
+        for m, y in zip(mags[edge + 1:], ys[edge + 1:], strict=True):
+            if m > x_tab[-1]:
+                x_tab.append(m)
+                y_tab.append(y)
+        return x_tab, y_tab
+
+    def _branch(self, axis: int, sticks: list[float]) -> tuple[list[float], list[float]]:
+        """One branch of the single-axis curve: (|force|, stick) tables."""
+        return self._monotone([self._single_axis_force(axis, s) for s in sticks], sticks)
+
+    def _thrust_branch(self, outputs: list[float]) -> tuple[list[float], list[float]]:
+        """One branch of the T200 curve: (|thrust|, motor output) tables."""
+        return self._monotone([self._thruster_force(o) for o in outputs], outputs)
+
+    def stick_for(self, axis: int, force: float) -> float:
+        """Inverse single-axis curve: the stick whose single-axis force is `force` (|s| ≤ 1)."""
+        if force == 0.0:
+            return 0.0
+        table = self._positive[axis] if (force > 0.0) == self._up[axis] else self._negative[axis]
+        return _interp(abs(force), *table)
+
+    def output_for_thrust(self, force: float) -> float:
+        """Inverse T200 curve: the motor output in [−1, 1] giving thruster force `force` (N)."""
+        if force == 0.0:
+            return 0.0
+        table = self._thrust_fwd if force > 0.0 else self._thrust_rev
+        return _interp(abs(force), *table)
+
+    def apply(self, u_req, sticks_out: np.ndarray, u_applied: np.ndarray,
+              saturated: np.ndarray) -> np.ndarray:
+        """Map a force request to sticks, project onto what ArduSub can do, report the result.
+
+        Writes the sticks (surge, sway, heave, yaw) into `sticks_out`, the force the vehicle gets
+        into `u_applied` and per-axis saturation flags into `saturated` (bool): an axis is
+        saturated when its stick hit ±1 or the horizontal group had to be scaled down.
+        """
+        # Heave: the four verticals share one output, so the single-axis inverse is exact.
+        # Horizontal: thruster forces by the minimum-norm allocation of (X, Y, N), each inverted
+        # through the T200 curve, then the sticks that ArduSub's linear mixer maps closest to those
+        # outputs (its factor columns are orthogonal with norm 2: s = Fᵀ·o / 4).
+        x, y, z, n = (float(u_req[0]), float(u_req[1]), float(u_req[2]), float(u_req[3]))
+        n_thrust = n if self.mode == "manual" else 0.0
+        fwd = lat = yaw = 0.0
+        f = self._factors
+        for i in range(4):
+            p = self._h_pinv[i]
+            o = self.output_for_thrust(p[0] * x + p[1] * y + p[2] * n_thrust)
+            yaw += f[i][2] * o / 4.0
+            fwd += f[i][4] * o / 4.0
+            lat += f[i][5] * o / 4.0
+        if self.mode == "stabilize":
+            yaw = self.stick_for(YAW, n)
+        for a, s in ((SURGE, fwd), (SWAY, lat), (HEAVE, self.stick_for(HEAVE, z)), (YAW, yaw)):
+            sticks_out[a] = min(max(s, -1.0), 1.0)
+            saturated[a] = abs(s) >= 1.0
+        fwd, lat, yaw = float(sticks_out[0]), float(sticks_out[1]), float(sticks_out[3])
+        f = self._factors
+        g = 1.0
+        for i in range(4):
+            m = abs(yaw * f[i][2] + fwd * f[i][4] + lat * f[i][5])
+            g = m if m > g else g
+        if g > 1.0:
+            for a in (SURGE, SWAY, YAW):
+                sticks_out[a] /= g
+                saturated[a] = saturated[a] or sticks_out[a] != 0.0
+        self.force_from_sticks(sticks_out, u_applied)
+        return sticks_out
+
+
+def pwm_from_stick(s: float) -> int:
+    """ArduSub stick in [−1, 1] → PWM µs (1100–1900), rounded to the µs."""
+    return int(round(1500.0 + 400.0 * min(max(s, -1.0), 1.0)))
+
+
+def stick_from_pwm(pwm: float) -> float:
+    """PWM µs → ArduSub-normalised stick (RC_Channel::norm_input with 1100/1500/1900)."""
+    return min(max((pwm - 1500.0) / 400.0, -1.0), 1.0)
