@@ -7,8 +7,8 @@ twice.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from collections.abc import Hashable
+from dataclasses import dataclass, field
 
 MAX_LINE_BYTES = 8192
 """Longest line kept; a velocity report is about 1.2 kB."""
