@@ -17,18 +17,18 @@ from kpiod.protocol.dvl_records import (
     BEAM_COUNT,
     NO_BEAM,
     DvlBeam,
-    DvlError,
     DvlPosition,
     DvlRecord,
     DvlResponse,
     DvlVelocity,
 )
 from kpiod.protocol.dvl_stream import (
+    EXCERPT_CHARS,
     MAX_LINE_BYTES,
     DuplicateFilter,
     DvlStats,
     LineFramer,
-    excerpt,
+    Rejected,
 )
 
 FORMAT = "json_v3.3"
@@ -37,13 +37,6 @@ FORMAT = "json_v3.3"
 FORMAT_PREFIX = "json_v"
 
 _MISSING = object()
-
-
-class _Reject(Exception):
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(reason)
-        self.reason = reason
-        self.detail = detail
 
 
 def _describe(value: Any) -> str:
@@ -55,19 +48,19 @@ def _describe(value: Any) -> str:
 def _get(obj: dict[str, Any], key: str) -> Any:
     value = obj.get(key, _MISSING)
     if value is _MISSING:
-        raise _Reject("missing_field", key)
+        raise Rejected("missing_field", key)
     return value
 
 
 def _finite(key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise _Reject("bad_type", f"{key}={_describe(value)}")
+        raise Rejected("bad_type", f"{key}={_describe(value)}")
     try:
         number = float(value)
     except OverflowError:
         number = math.inf
     if not math.isfinite(number):
-        raise _Reject("non_finite", f"{key}={_describe(value)}")
+        raise Rejected("non_finite", f"{key}={_describe(value)}")
     return number
 
 
@@ -77,7 +70,7 @@ def _number(obj: dict[str, Any], key: str) -> float:
 
 def _integer(key: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise _Reject("bad_type", f"{key}={_describe(value)}")
+        raise Rejected("bad_type", f"{key}={_describe(value)}")
     return value
 
 
@@ -89,7 +82,7 @@ def _optional_integer(obj: dict[str, Any], key: str) -> int | None:
 def _typed(obj: dict[str, Any], key: str, kind: type) -> Any:
     value = _get(obj, key)
     if not isinstance(value, kind):
-        raise _Reject("bad_type", f"{key}={_describe(value)}")
+        raise Rejected("bad_type", f"{key}={_describe(value)}")
     return value
 
 
@@ -100,15 +93,15 @@ def _altitude(value: float) -> float:
 
 def _beams(value: Any) -> tuple[DvlBeam, ...]:
     if not isinstance(value, list) or len(value) > BEAM_COUNT:
-        raise _Reject("bad_transducers", _describe(value))
+        raise Rejected("bad_transducers", _describe(value))
     beams = [NO_BEAM] * BEAM_COUNT
     seen: set[int] = set()
     for item in value:
         if not isinstance(item, dict):
-            raise _Reject("bad_transducers", _describe(item))
+            raise Rejected("bad_transducers", _describe(item))
         beam_id = _integer("id", _get(item, "id"))
         if not 0 <= beam_id < BEAM_COUNT or beam_id in seen:
-            raise _Reject("bad_transducers", f"id={beam_id}")
+            raise Rejected("bad_transducers", f"id={beam_id}")
         seen.add(beam_id)
         beams[beam_id] = DvlBeam(
             velocity=_number(item, "velocity"),
@@ -126,7 +119,7 @@ def _covariance(value: Any) -> tuple[float, ...]:
         and len(value) == 3
         and all(isinstance(row, list) and len(row) == 3 for row in value)
     ):
-        raise _Reject("bad_type", f"covariance={_describe(value)}")
+        raise Rejected("bad_type", f"covariance={_describe(value)}")
     return tuple(_finite("covariance", c) for row in value for c in row)
 
 
@@ -170,10 +163,10 @@ def _position(obj: dict[str, Any]) -> DvlPosition:
 def _response(obj: dict[str, Any]) -> DvlResponse:
     result = obj.get("result")
     if result is not None and not isinstance(result, dict):
-        raise _Reject("bad_type", f"result={_describe(result)}")
+        raise Rejected("bad_type", f"result={_describe(result)}")
     error_message = obj.get("error_message", "")
     if not isinstance(error_message, str):
-        raise _Reject("bad_type", f"error_message={_describe(error_message)}")
+        raise Rejected("bad_type", f"error_message={_describe(error_message)}")
     return DvlResponse(
         response_to=_typed(obj, "response_to", str),
         success=_typed(obj, "success", bool),
@@ -207,23 +200,21 @@ class A50JsonDecoder:
         self.stats.lines += 1
         try:
             return self._dispatch(line)
-        except _Reject as rejected:
-            self.stats.count_error(rejected.reason)
-            return DvlError(rejected.reason, excerpt(rejected.detail))
+        except Rejected as rejected:
+            return rejected.record(self.stats)
 
     def _dispatch(self, line: bytes) -> DvlRecord | None:
         try:
             obj = json.loads(line)
         except (ValueError, RecursionError) as err:
-            raise _Reject("bad_json", excerpt(line)) from err
+            raise Rejected("bad_json", line) from err
         if not isinstance(obj, dict):
-            raise _Reject("not_object", excerpt(line))
+            raise Rejected("not_object", line)
         fmt = obj.get("format")
         if fmt is not None:
             if not isinstance(fmt, str) or not fmt.startswith(FORMAT_PREFIX):
-                raise _Reject("bad_format", f"format={_describe(fmt)}")
-            if fmt != self.stats.format:
-                self.stats.format = excerpt(fmt)
+                raise Rejected("bad_format", f"format={_describe(fmt)}")
+            self.stats.format = fmt[:EXCERPT_CHARS]
         kind = obj.get("type", "velocity")
         if kind in ("velocity", "velocity_water"):
             record: DvlRecord = _velocity(obj, water_track=kind == "velocity_water")
@@ -237,7 +228,7 @@ class A50JsonDecoder:
             self.stats.count_unknown(kind)
             return None
         else:
-            raise _Reject("bad_type", f"type={_describe(kind)}")
+            raise Rejected("bad_type", f"type={_describe(kind)}")
         if key is not None and self._duplicates.is_repeat(kind, key):
             self.stats.duplicates += 1
             return None

@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Hashable
 from dataclasses import dataclass, field
 
+from kpiod.protocol.dvl_records import DvlError
+
 MAX_LINE_BYTES = 8192
 """Longest line kept; a velocity report is about 1.2 kB."""
 
@@ -45,6 +47,19 @@ class DvlStats:
     def count_unknown(self, name: str) -> None:
         self.unknown += 1
         self.last_unknown = excerpt(name)
+
+
+class Rejected(Exception):
+    """Raised inside a decoder for the line it is decoding; becomes one `DvlError` record."""
+
+    def __init__(self, reason: str, detail: str | bytes) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.detail = detail
+
+    def record(self, stats: DvlStats) -> DvlError:
+        stats.count_error(self.reason)
+        return DvlError(self.reason, excerpt(self.detail))
 
 
 class LineFramer:
