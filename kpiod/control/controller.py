@@ -1,0 +1,169 @@
+"""One `Controller` interface over the named controllers of design §3.
+
+    kpio        the paper's chain of PI observer-predictors (eq. 20) + cascade (eq. 25)
+    kpo         the same chain without the integral state d
+    pid         the cascade on the measured state, no prediction (the paper's baseline)
+    kpio-exact  a PI observer at time k + the exact τ-step re-lifted rollout + cascade
+
+Per tick (docs/architecture.md):
+
+    u_req = controller.step(y, valid, ref, engaged)   # prediction ŷ[k+τ], then the cascade
+    ... the actuator maps u_req to what the vehicle can do ...
+    controller.commit(u_applied, saturated)           # predictors propagate the applied command
+
+While disengaged the predictors keep running (fed the applied command, e.g. neutral or the
+pilot's) and `step` requests neutral; engaging is bumpless (the cascade continues from the
+applied command). Gains of the chains are designed offline (`control/design.py`), stored in the
+model file, and re-checked here: a link that fails the companion-matrix check, or is slower than
+`max_link_time_constant_s`, refuses the build with the radius in the error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kpiod.control.cascade import Cascade, CascadeGains
+from kpiod.control.chain import ChainPredictor
+from kpiod.control.exact import ExactPredictor
+from kpiod.control.extended import extended_model
+from kpiod.control.measured import MeasuredState
+from kpiod.control.stability import LinkCheck, check_link
+
+CONTROLLERS = ("kpio", "kpo", "pid", "kpio-exact")
+
+
+class ControllerBuildError(ValueError):
+    """A controller cannot be built as asked (no design for the delay, unstable link, …)."""
+
+
+@dataclass
+class Controller:
+    """A predictor (or the measured state) feeding the cascade."""
+
+    name: str
+    predictor: object
+    cascade: Cascade
+    tau_ticks: int
+    n: int
+    checks: list[LinkCheck] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def __post_init__(self):
+        self.command = np.zeros(4)
+        """The last requested command u_req (N, N·m), written in place."""
+
+    @property
+    def prediction(self) -> np.ndarray:
+        """ŷ[k+τ] (8,) used by the cascade at the last step."""
+        return self.predictor.prediction
+
+    def reset(self, y, u0=None) -> None:
+        """Restart the predictors at the measured state y, history at rest."""
+        self.predictor.reset(np.asarray(y, dtype=float), u0)
+        self.cascade.reset(u0)
+
+    def engage(self, applied=None) -> None:
+        """Bumpless engage: the cascade continues from the command currently applied."""
+        self.cascade.reset(applied)
+
+    def step(self, y, valid, ref, engaged: bool = True) -> np.ndarray:
+        self.predictor.observe(y, valid)
+        if engaged:
+            self.cascade.step(ref, self.predictor.prediction, out=self.command)
+        else:
+            self.command[:] = 0.0
+        return self.command
+
+    def commit(self, u_applied, saturated) -> None:
+        self.predictor.advance(u_applied)
+        self.cascade.commit(u_applied, saturated)
+
+
+def delay_ticks(tau_s: float, dt_s: float) -> tuple[int, str | None]:
+    """τ in whole ticks, with a warning when τ/Δt is not whole (it is rounded)."""
+    ticks = tau_s / dt_s
+    whole = int(round(ticks))
+    if abs(ticks - whole) > 1e-6:
+        return whole, (f"assumed delay {tau_s} s is {ticks:.3f} ticks at Δt = {dt_s} s: "
+                       f"rounded to {whole} ticks ({whole * dt_s:.3f} s)")
+    return whole, None
+
+
+def design_key(name: str, h: int) -> str:
+    """Where a link design lives in the model file: arrays `<key>/K`, meta designs[<key>]."""
+    return f"{name}/h{h}"
+
+
+def choose_n(name: str, tau_ticks: int, designs: dict) -> int:
+    """The automatic rule: among n with τ/n whole and a stored design for h = τ/n, take the one
+    whose link is fastest (smallest companion radius); ties go to the smaller n."""
+    best = None
+    for n in range(1, tau_ticks + 1):
+        if tau_ticks % n:
+            continue
+        meta = designs.get(design_key(name, tau_ticks // n))
+        if meta is None:
+            continue
+        if best is None or meta["radius"] < best[1] - 1e-12:
+            best = (n, meta["radius"])
+    if best is None:
+        raise ControllerBuildError(
+            f"{name}: no stored gain design for any h = τ/n with τ = {tau_ticks} ticks; "
+            f"stored: {sorted(k for k in designs if k.startswith(name + '/'))}")
+    return best[0]
+
+
+def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: float, *,
+                     n: int | None = None, dt_s: float | None = None,
+                     max_link_time_constant_s: float = 10.0) -> Controller:
+    """Build a named controller from a loaded model file (`kpiod.model.modelfile.ModelFile`)."""
+    if name not in CONTROLLERS:
+        raise ControllerBuildError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
+    model = model_file.model if model_file is not None else None
+    dt = dt_s if dt_s is not None else (model.dt_s if model is not None else None)
+    if dt is None:
+        raise ControllerBuildError("the loop period is unknown (no model and no dt_s)")
+    tau, warning = delay_ticks(tau_s, dt)
+    notes = [warning] if warning else []
+    cascade = Cascade(cascade_gains, dt)
+    if name == "pid":
+        return Controller(name, MeasuredState(), cascade, tau, 1, notes=notes)
+    if model is None:
+        raise ControllerBuildError(f"{name} needs a model file")
+    designs = model_file.extra_meta.get("designs", {})
+    if name == "kpio-exact":
+        n, h = 1, 0
+    elif n is None:
+        n = choose_n(name, tau, designs)
+        h = tau // n
+    else:
+        if n < 1 or tau % n:
+            raise ControllerBuildError(f"{name}: n = {n} does not divide τ = {tau} ticks")
+        h = tau // n
+    key = design_key(name, h)
+    meta = designs.get(key)
+    if meta is None:
+        raise ControllerBuildError(f"{name}: the model file has no gain design for h = {h} ticks "
+                                   f"(τ = {tau}, n = {n}); run `kpiod fit` or `kpiod design`")
+    K_design = model_file.extra_arrays[key + "/K"]
+    K_full = model_file.extra_arrays[key + "/K_full"]
+    relift, integral = bool(meta["relift"]), name != "kpo"
+    ext = extended_model(model, relift=relift, integral=integral)
+    if K_design.shape != (ext.size, 8):
+        raise ControllerBuildError(f"{key}: stored gain has shape {K_design.shape}, the model "
+                                   f"needs ({ext.size}, 8)")
+    try:
+        check = check_link(ext.A, K_design @ ext.C, h, dt, max_link_time_constant_s,
+                           f"{name} (n = {n}, h = {h})")
+    except ValueError as err:
+        raise ControllerBuildError(str(err)) from err
+    if name == "kpio-exact":
+        predictor = ExactPredictor(model, K_full, tau, integral=True, relift=relift)
+    else:
+        predictor = ChainPredictor(model, K_full, tau, n, integral=integral, relift=relift)
+    notes.append(f"{name}: n = {n}, h = {h} ticks, link radius {check.radius:.4f}, slowest time "
+                 f"constant {check.time_constant_s:.2f} s, relift = {relift}")
+    return Controller(name, predictor, cascade, tau, n, checks=[check], notes=notes)
+

@@ -1,0 +1,65 @@
+"""`kpio-exact`: a PI observer at the current time, then the exact τ-step re-lifted rollout.
+
+Goes beyond the paper (design §3). The observer compares with the measurement of its own time,
+
+    w[k+1] = A_e w[k] + B_e u[k−τ] − K_e (C_e w[k] − y[k])
+
+so only ρ(A_e − K_e C_e) < 1 matters (the h = 0 link of `control/chain.py`, which it reuses). The
+prediction of x̄[k+τ] rolls the model from ŵ[k+1] over the commands already sent,
+u[k−τ+1] … u[k−1], re-lifting after each step and adding the discrepancy d every step
+(E = C_cᵀ). In a synthetic test this predicted x[k+τ] 3–4× more accurately than the
+delayed-innovation chain under model error (notes/koopman.md §3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kpiod.control.chain import ChainPredictor
+from kpiod.control.ring import RingBuffer
+
+
+class ExactPredictor:
+    """PI observer at time k + exact rollout to k + τ. Same per-tick use as ChainPredictor."""
+
+    def __init__(self, model, gain: np.ndarray, tau_ticks: int, *, integral: bool = True,
+                 relift: bool = True):
+        self.model = model
+        self.tau = tau_ticks
+        self.relift = relift
+        self.observer = ChainPredictor(model, gain, 0, 1, integral=integral, relift=relift)
+        self.commands = RingBuffer(max(tau_ticks, 1), (4,))
+        N = 4 + model.observables.size
+        self._x = np.zeros(N)
+        self._x_next = np.zeros(N)
+        self.prediction = np.zeros(8)
+        """ŷ[k+τ] from the measurement of tick k (updated in place by `observe`)."""
+
+    def reset(self, y, u0=None) -> None:
+        self.observer.reset(y, u0)
+        self.commands.fill(0.0 if u0 is None else u0)
+        self.prediction[:] = y
+
+    def observe(self, y, valid) -> None:
+        obs = self.observer
+        obs.observe(y, valid)
+        if self.tau == 0:  # no delay: the estimate of x[k] is the prediction
+            self.prediction[:] = obs.y_links[0]
+            return
+        obs.advance(self.commands.ago(self.tau - 1))  # u[k−τ] drives x[k] → x[k+1]
+        x, x_next = self._x, self._x_next
+        x[0:4] = obs.eta[0]
+        x[4:] = obs.psi[0]
+        d = obs.d[0] if obs.integral else None
+        for j in range(self.tau - 2, -1, -1):  # u[k−τ+1] … u[k−1]
+            self.model.step(x, self.commands.ago(j), out=x_next, relift=self.relift)
+            if d is not None:
+                x_next[0:8] += d
+            x, x_next = x_next, x
+        self.prediction[0:4] = x[0:4]
+        self.prediction[4:8] = x[4:8]
+
+    def advance(self, u_applied) -> None:
+        self.commands.push(u_applied)
+        if self.tau == 0:
+            self.observer.advance(u_applied)
