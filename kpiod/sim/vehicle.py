@@ -1,0 +1,149 @@
+"""The simulated vehicle: plant + ArduSub emulation + input delay + current + sensors.
+
+`step_tick(channels_pwm6)` advances one 25 Hz tick: the commanded PWM (ch1–ch6) enters the
+delay line; the PWM leaving it is latched by the ArduSub emulation, whose attitude loop runs at
+every plant substep; the sensors sample after every substep and the tick returns the events the
+vehicle emits during it (sim time ∈ (kΔt, (k+1)Δt]). Arming and mode changes act at once (they
+are MAVLink commands, not RC, and are not delayed).
+
+Oracle. Whatever is sent during the next τ ticks cannot reach the plant before τ has passed, so
+the delayed plant's state at k + τ is fixed by its state at k and the commands in its delay line.
+`lead_copy()` is that oracle: a copy without delay and without sensors, advanced through the
+pending commands, so that it is τ ahead; fed the same commands tick by tick afterwards, it
+reproduces the delayed plant's future state bit for bit (the same float operations in the same
+order). The copy's sim time is τ ahead too, so a time-varying current matches.
+
+Determinism: the plant, the emulation and the delay line are pure float arithmetic; the sensors
+draw from generators spawned from `seed`, one per stream, so one seed gives the same trajectory
+and sensor stream bit for bit on a platform.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kpiod import DT_S
+from kpiod.sim.ardusub import ArduSubEmulation, ArduSubParams
+from kpiod.sim.delay import DelayLine
+from kpiod.sim.plant import Plant, WaterCurrent
+from kpiod.sim.sensors import SensorConfig, Sensors
+
+NEUTRAL_PWM6 = (1500.0,) * 6
+DEFAULT_SUBSTEPS = 4
+"""100 Hz RK4: the surge time constant is ≈ 0.13 s (dt/T ≈ 0.08), the rate loop ≈ 10 rad/s."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that defines a simulated run (SI units; NED world frame)."""
+
+    delay_s: float = 2.0
+    current_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    current_amplitude_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    current_period_s: float = 120.0
+    mass_scale: float = 1.0
+    battery_v: float = 16.0
+    mode: str = "stabilize"
+    seed: int = 0
+    seafloor_depth_m: float = 10.0
+    initial_eta6: tuple[float, ...] = (0.0, 0.0, 3.0, 0.0, 0.0, 0.0)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    ardusub: ArduSubParams = field(default_factory=ArduSubParams)
+    substeps: int = DEFAULT_SUBSTEPS
+
+    @property
+    def delay_ticks(self) -> int:
+        ticks = round(self.delay_s / DT_S)
+        if self.delay_s < 0.0 or abs(ticks * DT_S - self.delay_s) > 1e-9:
+            raise ValueError(f"delay_s must be a whole number of {DT_S} s ticks, got {self.delay_s}")
+        return ticks
+
+
+class SimVehicle:
+    """One simulated BlueROV2 Heavy behind six RC channels."""
+
+    def __init__(self, config: SimConfig | None = None, *, with_sensors: bool = True) -> None:
+        cfg = config or SimConfig()
+        if int(cfg.substeps) != cfg.substeps or cfg.substeps < 1:
+            raise ValueError(f"substeps must be a whole number ≥ 1, got {cfg.substeps}")
+        if len(cfg.initial_eta6) != 6:
+            raise ValueError(f"initial_eta6 needs 6 values, got {cfg.initial_eta6!r}")
+        self.config = cfg
+        current = WaterCurrent(cfg.current_mps, cfg.current_amplitude_mps, cfg.current_period_s)
+        self.plant = Plant(mass_scale=cfg.mass_scale, battery_v=cfg.battery_v, current=current)
+        self.plant.set_state(cfg.initial_eta6, (0.0,) * 6)
+        self.ardusub = ArduSubEmulation(cfg.mode, cfg.ardusub)
+        self.delay = DelayLine(cfg.delay_ticks, 6, NEUTRAL_PWM6)
+        self.sensors = (Sensors(cfg.sensors, cfg.seed, cfg.seafloor_depth_m)
+                        if with_sensors else None)
+        self.tick = 0
+        self._substep = 0  # substeps since t = 0: time is an exact multiple, never accumulated
+        self._dt = DT_S / cfg.substeps
+        self._applied = np.array(NEUTRAL_PWM6)
+
+    @property
+    def t(self) -> float:
+        """Sim time (s)."""
+        return self._substep * self._dt
+
+    @property
+    def applied_pwm6(self) -> np.ndarray:
+        """The PWM that left the delay line this tick (what ArduSub is acting on); a view."""
+        return self._applied
+
+    def arm(self) -> None:
+        self.ardusub.arm()
+
+    def disarm(self) -> None:
+        self.ardusub.disarm()
+
+    def set_mode(self, mode: str) -> None:
+        self.ardusub.set_mode(mode)
+
+    def step_tick(self, channels_pwm6) -> list:
+        """Advance one tick under the commanded PWM (6,) µs; return the sensor events emitted."""
+        self.delay.push(channels_pwm6, self._applied)
+        self.ardusub.set_channels(self._applied)
+        plant, ardusub, sensors, dt = self.plant, self.ardusub, self.sensors, self._dt
+        for _ in range(self.config.substeps):
+            t = self._substep * dt
+            plant.step(ardusub.update(t, dt, plant.attitude()), t, dt)
+            self._substep += 1
+            if sensors is not None:
+                sensors.sample(self._substep * dt, plant)
+        self.tick += 1
+        return sensors.due(self.t) if sensors is not None else []
+
+    def true_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(η6 [x, y, z, φ, θ, ψ unwrapped], ν6 [u, v, w, p, q, r]) — world NED / body, SI."""
+        return self.plant.eta6(), self.plant.nu6()
+
+    def copy(self) -> SimVehicle:
+        """An independent vehicle in exactly this state (sensors and their generators included)."""
+        return copy.deepcopy(self)
+
+    def snapshot(self) -> SimVehicle:
+        """A frozen copy of the whole state, for `restore`."""
+        return copy.deepcopy(self)
+
+    def restore(self, snapshot: SimVehicle) -> None:
+        """Return to the state a `snapshot()` captured (the snapshot stays reusable)."""
+        self.__dict__.update(copy.deepcopy(snapshot).__dict__)
+
+    def lead_copy(self) -> SimVehicle:
+        """The oracle: a delay-free, sensor-free copy advanced through the pending commands.
+
+        It is τ ahead of this vehicle; stepping both with the same commands keeps
+        `lead.true_state()` at tick k equal to this vehicle's at tick k + τ, exactly."""
+        lead = copy.copy(self)
+        lead.sensors = None
+        lead.plant = copy.deepcopy(self.plant)
+        lead.ardusub = copy.deepcopy(self.ardusub)
+        lead._applied = self._applied.copy()
+        lead.delay = DelayLine(0, 6, NEUTRAL_PWM6)
+        for row in self.delay.pending():
+            lead.step_tick(row)
+        return lead
