@@ -92,7 +92,7 @@ class Observables:
         self._b_index = np.array([b for _, b, _ in terms], dtype=int)
         self._terms = terms
         self._inv_two_sigma2 = 0.0 if self.sigma is None else 1.0 / (2.0 * self.sigma**2)
-        self._centre_sq = np.einsum("ij,ij->i", self.centres, self.centres)
+        self._centre_sq = np.sum(self.centres**2, axis=1)
 
         rows = _BATCH_ROWS
         self._s = np.empty((rows, NU_SIZE))  # ν_s
@@ -101,9 +101,11 @@ class Observables:
         self._sb = np.empty((rows, self.n_hydro))
         self._s_sq = np.empty((rows, 1))
         self._d2 = np.empty((rows, self.n_rbf))  # ‖ν_s − c‖²
+        self._sq = np.empty((rows, NU_SIZE))
+        self._ones = np.ones(NU_SIZE)
         self._sj = np.empty(NU_SIZE)
-        self._dj = np.empty((self.n_rbf, NU_SIZE))
-        self._phi = np.empty(self.n_rbf)
+        self._psi_j = np.empty(self.size)
+        self._col = np.empty(self.n_rbf)
 
     # --- fitting --------------------------------------------------------------------------
     @classmethod
@@ -162,10 +164,11 @@ class Observables:
             np.multiply(g, sb, out=out[:, self._hydro_slice])
         if self.n_rbf:
             # ‖s − c‖² = ‖s‖² − 2 s·c + ‖c‖², clamped at 0 against round-off
-            d2, s_sq = self._d2[:n], self._s_sq[:n]
+            d2, s_sq, sq = self._d2[:n], self._s_sq[:n], self._sq[:n]
             np.matmul(s, self.centres.T, out=d2)
             np.multiply(d2, -2.0, out=d2)
-            np.einsum("ij,ij->i", s, s, out=s_sq[:, 0])
+            np.multiply(s, s, out=sq)
+            np.matmul(sq, self._ones, out=s_sq[:, 0])
             np.add(d2, s_sq, out=d2)
             np.add(d2, self._centre_sq, out=d2)
             np.maximum(d2, 0.0, out=d2)
@@ -187,16 +190,13 @@ class Observables:
                 out[row, a] = s[b] / self.std[a]
                 out[row, b] = s[a] / self.std[b]
         if self.n_rbf:
-            # dφ_j/dν = −φ_j (s − c_j) / (σ² std)
-            d, phi = self._dj, self._phi
-            np.subtract(s, self.centres, out=d)
-            np.einsum("ij,ij->i", d, d, out=phi)
-            np.multiply(phi, -self._inv_two_sigma2, out=phi)
-            np.exp(phi, out=phi)
-            rbf = out[self._rbf_slice]
-            np.multiply(d, phi[:, np.newaxis], out=rbf)
-            np.multiply(rbf, -2.0 * self._inv_two_sigma2, out=rbf)
-            np.divide(rbf, self.std, out=rbf)
+            # dφ_j/dν_i = φ_j (c_ji − s_i) / (σ² std_i), column by column
+            phi = self.lift(nu, self._psi_j)[self._rbf_slice]
+            col = self._col
+            for i in range(NU_SIZE):
+                np.subtract(self.centres[:, i], s[i], out=col)
+                np.multiply(col, phi, out=col)
+                np.multiply(col, 2.0 * self._inv_two_sigma2 / self.std[i], out=out[self._rbf_slice, i])
         return out
 
     # --- persistence ----------------------------------------------------------------------
