@@ -17,6 +17,8 @@ from kpiod.record.format import (
     RecordingError,
     RecordingHeader,
     UnsupportedFormatError,
+    can_frame,
+    can_payload,
     encode_frame,
     encode_header,
     segment_index,
@@ -169,3 +171,11 @@ def test_segment_names_number_from_the_first_file(tmp_path):
     assert segment_path(first, 12) == tmp_path / "kpiod-20231114-221320-123.0012.kprec"
     assert segment_index(segment_path(first, 12)) == (first, 12)
     assert segment_index(first) == (first, 0)
+
+
+def test_can_payload_round_trips_id_and_data():
+    payload = can_payload(0x1004_0A7F, b"\x01\x02\xc3")
+    assert payload == bytes.fromhex("7f0a0410") + b"\x01\x02\xc3"
+    assert can_frame(payload) == (0x1004_0A7F, b"\x01\x02\xc3")
+    with pytest.raises(RecordingError, match="no CAN id"):
+        can_frame(b"\x01")

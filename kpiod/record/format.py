@@ -59,6 +59,7 @@ class Channel(IntEnum):
 
     HEADER = 0
     DROPOUT = 1
+    TICK = 2
     RX_DVL = 10
     RX_AUTOPILOT = 11
     RX_TOPSIDE = 12
@@ -66,6 +67,7 @@ class Channel(IntEnum):
     TX_AUTOPILOT = 20
     TX_CAN = 21
     TX_DVL = 22
+    TX_CTL = 23
     STATE = 30
     COMMAND = 31
     CONTROLLER = 32
@@ -76,6 +78,7 @@ class Channel(IntEnum):
 CHANNEL_NAMES: Mapping[int, str] = {
     Channel.HEADER: "header",
     Channel.DROPOUT: "dropout",
+    Channel.TICK: "tick",
     Channel.RX_DVL: "rx.dvl",
     Channel.RX_AUTOPILOT: "rx.autopilot",
     Channel.RX_TOPSIDE: "rx.topside",
@@ -83,6 +86,7 @@ CHANNEL_NAMES: Mapping[int, str] = {
     Channel.TX_AUTOPILOT: "tx.autopilot",
     Channel.TX_CAN: "tx.can",
     Channel.TX_DVL: "tx.dvl",
+    Channel.TX_CTL: "tx.ctl",
     Channel.STATE: "state",
     Channel.COMMAND: "command",
     Channel.CONTROLLER: "controller",
@@ -92,7 +96,7 @@ CHANNEL_NAMES: Mapping[int, str] = {
 """id → name, as written into every header's ``channels`` map."""
 
 RX_CHANNELS = frozenset({Channel.RX_DVL, Channel.RX_AUTOPILOT, Channel.RX_TOPSIDE, Channel.RX_CTL})
-"""Raw bytes received per source (payload: bin)."""
+"""Raw bytes received per source (payload: bin, one frame per chunk the shell handed the core)."""
 SUMMARY_CHANNELS = frozenset(
     {
         Channel.DROPOUT,
@@ -104,6 +108,22 @@ SUMMARY_CHANNELS = frozenset(
     }
 )
 """Decoded summaries (payload: msgpack map or array of float64)."""
+
+
+CAN_ID = struct.Struct("<I")
+"""A ``tx.can`` payload is the 29-bit CAN id as u32 LE followed by the frame's data bytes."""
+
+
+def can_payload(can_id: int, data: bytes) -> bytes:
+    """The ``tx.can`` payload of one CAN frame (id, data)."""
+    return CAN_ID.pack(can_id) + data
+
+
+def can_frame(payload: bytes) -> tuple[int, bytes]:
+    """(CAN id, data) of a ``tx.can`` payload."""
+    if len(payload) < CAN_ID.size:
+        raise RecordingError(f"tx.can payload of {len(payload)} bytes has no CAN id")
+    return CAN_ID.unpack_from(payload)[0], payload[CAN_ID.size :]
 
 
 def _sha256(data: bytes) -> str:
