@@ -188,6 +188,11 @@ class A50JsonDecoder:
         self._framer = LineFramer(self.stats, max_line_bytes)
         self._duplicates = DuplicateFilter()
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of an unfinished line waiting for its terminator."""
+        return self._framer.pending_bytes
+
     def feed(self, data: bytes) -> list[DvlRecord]:
         records: list[DvlRecord] = []
         for line in self._framer.feed(data):

@@ -275,6 +275,11 @@ class A50SerialDecoder:
         self._framer = LineFramer(self.stats, max_line_bytes)
         self._duplicates = DuplicateFilter()
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of an unfinished line waiting for its terminator."""
+        return self._framer.pending_bytes
+
     def feed(self, data: bytes) -> list[DvlRecord]:
         records: list[DvlRecord] = []
         for line in self._framer.feed(data.replace(b"\r", b"\n")):

@@ -75,6 +75,11 @@ class LineFramer:
         self._buf = bytearray()
         self._discarding = False
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of an unfinished line held until its newline arrives (≤ max_line_bytes)."""
+        return len(self._buf)
+
     def feed(self, data: bytes) -> list[bytes]:
         buf = self._buf
         buf += data
