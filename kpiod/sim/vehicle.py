@@ -104,8 +104,14 @@ class SimVehicle:
         self.ardusub.set_mode(mode)
 
     def step_tick(self, channels_pwm6) -> list:
-        """Advance one tick under the commanded PWM (6,) µs; return the sensor events emitted."""
-        self.delay.push(channels_pwm6, self._applied)
+        """Advance one tick under the commanded PWM (6,) µs; return the sensor events emitted.
+
+        A command that is not six finite numbers is refused (ValueError) before it enters the
+        delay line, so it cannot fail τ later."""
+        pwm = np.asarray(channels_pwm6, dtype=float)
+        if pwm.shape != (6,) or not np.all(np.isfinite(pwm)):
+            raise ValueError(f"expected six finite PWM values, got {channels_pwm6!r}")
+        self.delay.push(pwm, self._applied)
         self.ardusub.set_channels(self._applied)
         plant, ardusub, sensors, dt = self.plant, self.ardusub, self.sensors, self._dt
         for _ in range(self.config.substeps):
