@@ -151,7 +151,8 @@ def test_duplicate_by_time_of_validity_is_dropped_and_counted():
     next_ping = first | {"time_of_validity": first["time_of_validity"] + 100_000}
     decoder = A50JsonDecoder()
     records = decoder.feed(line(first) + line(same_ping) + line(next_ping))
-    assert [r.time_of_validity_us for r in records] == [first["time_of_validity"], next_ping["time_of_validity"]]
+    tov = [r.time_of_validity_us for r in records]
+    assert tov == [first["time_of_validity"], next_ping["time_of_validity"]]
     assert decoder.stats.duplicates == 1
 
 

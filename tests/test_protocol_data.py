@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 
 from kpiod.protocol.a50_serial import crc8
@@ -20,6 +22,23 @@ def load_samples(filename: str) -> dict[str, bytes]:
             samples[name] = line
             name = None
     return samples
+
+
+def same_record(a: object, b: object) -> bool:
+    """Field-by-field equality of records in which NaN equals NaN (an absent altitude)."""
+    if is_dataclass(a) and type(a) is type(b):
+        return all(same_record(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
+    if isinstance(a, tuple) and isinstance(b, tuple):
+        return len(a) == len(b) and all(map(same_record, a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a):
+        return math.isnan(b)
+    return a == b
+
+
+def test_same_record_treats_nan_as_equal_and_anything_else_strictly():
+    assert same_record((1.0, math.nan), (1.0, math.nan))
+    assert not same_record((1.0, math.nan), (1.0, 0.0))
+    assert not same_record((1.0,), (1.0, 2.0))
 
 
 def test_json_samples_are_all_present():
