@@ -268,3 +268,16 @@ def test_clock_anchor_reads_wall_and_monotonic_together():
     after = time.monotonic_ns()
     assert before <= mono <= after
     assert abs(wall - time.time_ns()) < 10**9
+
+
+def test_rotation_onto_an_existing_file_keeps_appending_to_the_current_segment(tmp_path):
+    stale = tmp_path / "rot.0001.kprec"
+    stale.write_bytes(b"someone else's")
+    with RecordingWriter(tmp_path / "rot.kprec", HEADER, rotate_bytes=400) as writer:
+        for tick in range(10):
+            writer.put(dvl_frame(tick))
+            writer.end_tick(tick, stamp(tick))
+    assert stale.read_bytes() == b"someone else's"
+    assert writer.segment_paths == [tmp_path / "rot.kprec"]
+    assert writer.stats.write_errors > 0 and "exists" in writer.stats.last_error
+    assert [f[0] for f in frames_of(writer.path)[0]] == list(range(10))

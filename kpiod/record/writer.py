@@ -310,13 +310,17 @@ class RecordingWriter:
     def _write_chunk(self, chunk: list[bytes]) -> None:
         if not chunk:
             return
+        data = b"".join(chunk)
         try:
-            self._write_all(self._fd, b"".join(chunk))
+            self._write_all(self._fd, data)
         except OSError as error:
             self._count_error(error)
             self._stats.frames_lost_io += len(chunk)
+            self._dirty = True
             return
+        self._segment_bytes += len(data)
         self._stats.frames_written += len(chunk)
+        self._dirty = True
 
     def _write_all(self, fd: int, data: bytes) -> None:
         view = memoryview(data)
@@ -325,9 +329,7 @@ class RecordingWriter:
             if written <= 0:
                 raise OSError(f"write returned {written}")
             view = view[written:]
-            self._segment_bytes += written
             self._stats.bytes_written += written
-        self._dirty = True
 
     def _count_error(self, error: OSError) -> None:
         self._stats.write_errors += 1
