@@ -163,8 +163,9 @@ class Plant:
         a = math.exp(-dt / self.thruster_lag_s)
         mean_gain = self.thruster_lag_s / dt * (1.0 - a)  # exact mean of the lag over dt
         f0 = self.thrust_n
-        f_mean = f_cmd + (f0 - f_cmd) * mean_gain
-        np.multiply(f0 - f_cmd, a, out=f0)
+        gap = f0 - f_cmd
+        f_mean = f_cmd + gap * mean_gain
+        np.multiply(gap, a, out=f0)
         f0 += f_cmd
         tau = np.dot(ALLOCATION, f_mean, out=self._tau).tolist()
         s = self._state
