@@ -130,7 +130,7 @@ def bench_fit_88k(repeats: int = 3) -> float:
 
     Lift: 12 RBFs + the 7 hydrodynamic terms (nv = 23, N = 27). Target ≤ 0.5 s.
     """
-    runs = _bench_runs(n_runs=20, n_samples=4400, seed=1, dt_s=1.0 / 25.0)
+    runs = synthetic_runs(n_runs=20, n_samples=4400, seed=1, dt_s=1.0 / 25.0)
     samples = np.vstack([run.nu[run.usable] for run in runs])
     hydro = ("|u|u", "|v|v", "|w|w", "|r|r", "uv", "ur", "vr")
     best = float("inf")
@@ -142,11 +142,12 @@ def bench_fit_88k(repeats: int = 3) -> float:
     return best
 
 
-def _bench_runs(n_runs: int, n_samples: int, seed: int, dt_s: float) -> list[Run]:
-    """Teleop-like data for the benchmark: a diagonal 4-DOF plant with quadratic damping.
+def synthetic_runs(n_runs: int, n_samples: int, seed: int, dt_s: float) -> list[Run]:
+    """Teleop-like runs for the benchmark and tests: a diagonal 4-DOF plant, quadratic damping.
 
-    M ν̇ = u − D_l ν − D_q |ν| ν − b (Heavy-like magnitudes), forces piecewise constant for
-    1–4 s, Euler at Δt/10, 1 % of the samples marked invalid.
+    M ν̇ = u − D_l ν − D_q |ν| ν − b (Heavy-like magnitudes, N and N·m), forces piecewise
+    constant for 1–4 s, Euler at Δt/10; the pose integrates ν with the yaw; 1 % of the
+    samples are marked invalid. Not the simulator (kpiod.sim): a fixture with known structure.
     """
     rng = np.random.default_rng(seed)
     inertia = np.array([19.9, 20.6, 32.2, 0.59])
@@ -155,19 +156,25 @@ def _bench_runs(n_runs: int, n_samples: int, seed: int, dt_s: float) -> list[Run
     offset = np.array([0.0, 0.0, -2.0, 0.0])
     force_max = np.array([60.0, 60.0, 60.0, 10.0])
     nu = np.zeros((n_runs, n_samples, 4))
+    pose = np.zeros((n_runs, n_samples, 4))
     u = np.zeros((n_runs, n_samples, 4))
     force = np.zeros((n_runs, 4))
     hold = np.zeros(n_runs, dtype=int)
     state = np.zeros((n_runs, 4))
+    eta = np.zeros((n_runs, 4))
     sub_dt = dt_s / 10
     for k in range(n_samples):
         due = hold <= 0
         force[due] = rng.uniform(-1.0, 1.0, (int(due.sum()), 4)) * force_max
         hold[due] = rng.integers(25, 100, int(due.sum()))
         hold -= 1
-        nu[:, k], u[:, k] = state, force
+        nu[:, k], pose[:, k], u[:, k] = state, eta, force
+        c, s = np.cos(eta[:, 3]), np.sin(eta[:, 3])
+        eta = eta + dt_s * np.column_stack(
+            [c * state[:, 0] - s * state[:, 1], s * state[:, 0] + c * state[:, 1], state[:, 2:]]
+        )
         for _ in range(10):
-            accel = (force - damp_lin * state - damp_quad * np.abs(state) * state - offset)
+            accel = force - damp_lin * state - damp_quad * np.abs(state) * state - offset
             state = state + sub_dt * accel / inertia
     valid = rng.random((n_runs, n_samples)) > 0.01
-    return [Run(nu[i], u[i], valid[i]) for i in range(n_runs)]
+    return [Run(nu[i], u[i], valid[i], pose[i]) for i in range(n_runs)]

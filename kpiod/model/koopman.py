@@ -100,13 +100,12 @@ class KoopmanModel:
         np.dot(self.B_v, u, out=bu)
         np.add(psi_next, bu, out=psi_next)
         np.add(psi_next, self.c_v, out=psi_next)
-        yaw = float(xbar[3])
-        vx, vy, vz, vr = (float(xbar[i]) for i in range(4, 8))
+        x, y, z, yaw, vx, vy, vz, vr = xbar[:OUTPUT_SIZE].tolist()
         c, s = math.cos(yaw), math.sin(yaw)
         dt = self.dt_s
-        out[0] = xbar[0] + dt * (c * vx - s * vy)
-        out[1] = xbar[1] + dt * (s * vx + c * vy)
-        out[2] = xbar[2] + dt * vz
+        out[0] = x + dt * (c * vx - s * vy)
+        out[1] = y + dt * (s * vx + c * vy)
+        out[2] = z + dt * vz
         out[3] = yaw + dt * vr
         if relift:
             self.observables.lift(psi_next[:NU_SIZE], out[POSE_SIZE:])

@@ -66,8 +66,10 @@ def save_model(
     path = Path(path)
     arrays = {"A_v": model.A_v, "B_v": model.B_v, "c_v": model.c_v}
     for name, value in (extra_arrays or {}).items():
-        if not isinstance(name, str) or not _NAME.match(name):
-            raise ValueError(f"extra array name {name!r}: use letters, digits, _ . - and /")
+        if not _valid_name(name):
+            raise ValueError(
+                f"extra array name {name!r}: use '/'-separated parts of letters, digits, _ . -"
+            )
         value = np.asarray(value)
         if value.dtype.hasobject:
             raise ValueError(f"extra array {name!r} has dtype object; store numbers only")
@@ -183,6 +185,14 @@ def _read_members(path: Path) -> dict[str, np.ndarray]:
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
         raise ModelFileError(f"{path}: truncated or corrupted model file ({exc})") from exc
     return arrays
+
+
+def _valid_name(name: object) -> bool:
+    return (
+        isinstance(name, str)
+        and _NAME.match(name) is not None
+        and all(part not in (".", "..") for part in name.split("/"))
+    )
 
 
 def _check_expected(

@@ -87,21 +87,27 @@ class Observables:
         self._hydro_slice = slice(NU_SIZE, NU_SIZE + self.n_hydro)
         self._rbf_slice = slice(NU_SIZE + self.n_hydro, self.size)
         terms = [HYDRO_TERMS[h] for h in self.hydro]
-        # h = g_a · s_b, with g read from [s, |s|] at column a (+4 when the term is absolute)
-        self._g_index = np.array([a + NU_SIZE * absolute for a, _, absolute in terms], dtype=int)
-        self._b_index = np.array([b for _, b, _ in terms], dtype=int)
         self._terms = terms
+        # h_i = g_a · s_b: both factors gathered from t = [ν_s, |ν_s|] in one take,
+        # g at column a (+4 when the term is absolute), s_b at column b
+        self._gather = np.array(
+            [a + NU_SIZE * absolute for a, _, absolute in terms] + [b for _, b, _ in terms],
+            dtype=np.intp,
+        )
         self._inv_two_sigma2 = 0.0 if self.sigma is None else 1.0 / (2.0 * self.sigma**2)
-        self._centre_sq = np.sum(self.centres**2, axis=1)
+        # −‖s − c‖²/(2σ²) = z · m_c with z = [s, ‖s‖², 1], m_c = [c/σ², −1/(2σ²), −‖c‖²/(2σ²)]
+        k = self._inv_two_sigma2
+        self._rbf_map = np.vstack(
+            [2.0 * k * self.centres.T, np.full((1, self.n_rbf), -k),
+             -k * np.sum(self.centres**2, axis=1)[np.newaxis, :]]
+        )
 
         rows = _BATCH_ROWS
-        self._s = np.empty((rows, NU_SIZE))  # ν_s
-        self._s_abs = np.empty((rows, 2 * NU_SIZE))  # [ν_s, |ν_s|]
-        self._g = np.empty((rows, self.n_hydro))
-        self._sb = np.empty((rows, self.n_hydro))
-        self._s_sq = np.empty((rows, 1))
-        self._d2 = np.empty((rows, self.n_rbf))  # ‖ν_s − c‖²
+        self._z = np.ones((rows, NU_SIZE + 2))  # [ν_s, ‖ν_s‖², 1]
+        self._t = np.empty((rows, 2 * NU_SIZE))  # [ν_s, |ν_s|]
+        self._gb = np.empty((rows, 2 * self.n_hydro))  # [g, s_b]
         self._sq = np.empty((rows, NU_SIZE))
+        self._e = np.empty((rows, self.n_rbf))  # −‖ν_s − c‖²/(2σ²)
         self._ones = np.ones(NU_SIZE)
         self._sj = np.empty(NU_SIZE)
         self._psi_j = np.empty(self.size)
@@ -150,30 +156,24 @@ class Observables:
 
     def _lift_rows(self, nu: np.ndarray, out: np.ndarray) -> None:
         n = len(nu)
-        s = self._s[:n]
+        z = self._z[:n]
+        s = z[:, :NU_SIZE]
         out[:, :NU_SIZE] = nu
         np.subtract(nu, self.mean, out=s)
         np.divide(s, self.std, out=s)
         if self.n_hydro:
-            s_abs = self._s_abs[:n]
-            s_abs[:, :NU_SIZE] = s
-            np.abs(s, out=s_abs[:, NU_SIZE:])
-            g, sb = self._g[:n], self._sb[:n]
-            np.take(s_abs, self._g_index, axis=1, out=g, mode="clip")
-            np.take(s, self._b_index, axis=1, out=sb, mode="clip")
-            np.multiply(g, sb, out=out[:, self._hydro_slice])
+            t, gb, H = self._t[:n], self._gb[:n], self.n_hydro
+            t[:, :NU_SIZE] = s
+            np.abs(s, out=t[:, NU_SIZE:])
+            t.take(self._gather, axis=1, out=gb, mode="clip")
+            np.multiply(gb[:, :H], gb[:, H:], out=out[:, self._hydro_slice])
         if self.n_rbf:
-            # ‖s − c‖² = ‖s‖² − 2 s·c + ‖c‖², clamped at 0 against round-off
-            d2, s_sq, sq = self._d2[:n], self._s_sq[:n], self._sq[:n]
-            np.matmul(s, self.centres.T, out=d2)
-            np.multiply(d2, -2.0, out=d2)
+            sq, e = self._sq[:n], self._e[:n]
             np.multiply(s, s, out=sq)
-            np.matmul(sq, self._ones, out=s_sq[:, 0])
-            np.add(d2, s_sq, out=d2)
-            np.add(d2, self._centre_sq, out=d2)
-            np.maximum(d2, 0.0, out=d2)
-            np.multiply(d2, -self._inv_two_sigma2, out=d2)
-            np.exp(d2, out=out[:, self._rbf_slice])
+            np.matmul(sq, self._ones, out=z[:, NU_SIZE])
+            np.matmul(z, self._rbf_map, out=e)
+            np.minimum(e, 0.0, out=e)  # round-off guard: ‖s − c‖² ≥ 0
+            np.exp(e, out=out[:, self._rbf_slice])
 
     def jacobian(self, nu: np.ndarray, out: np.ndarray) -> np.ndarray:
         """∂ψᵛ/∂ν at ν (4,) into out (size, 4), analytic."""

@@ -18,6 +18,7 @@ from typing import Protocol
 
 import numpy as np
 
+from kpiod.control.angles import wrap
 from kpiod.model.edmd import Run
 
 POSE_DOFS = ("x", "y", "z", "psi")
@@ -68,7 +69,8 @@ def horizon_rmse(
                 continue
             Y = model.rollout(_measured_y(run, k), _inputs(run, k, end), relift)
             err = Y[-1] - _measured_y(run, end)
-            err[YAW] = _wrap(err[YAW])
+            if math.isfinite(err[YAW]):  # a diverged rollout stays inf/NaN in the figures
+                err[YAW] = wrap(err[YAW])
             sq_sum += err**2
             count += 1
     if count == 0:
@@ -113,11 +115,3 @@ def _inputs(run: Run, start: int, stop: int) -> np.ndarray:
 
 def _by_name(names: tuple[str, ...], values: np.ndarray) -> dict[str, float]:
     return {name: float(v) for name, v in zip(names, values, strict=True)}
-
-
-def _wrap(angle: float) -> float:
-    """Angle to (−π, π] (the same rule as the controller's wrap); non-finite passes through."""
-    if not math.isfinite(angle):
-        return angle
-    wrapped = math.remainder(angle, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
