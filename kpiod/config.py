@@ -1,0 +1,615 @@
+"""The daemon's configuration: a TOML file parsed into frozen dataclasses (notes/style.md §5).
+
+Every key carries its unit in its name (`rate_hz`, `watchdog_s`, `depth_max_m`) and in its field
+metadata `{"unit": …, "range": (lo, hi), "doc": …}`; the loader checks types and ranges from
+that metadata, and `reference_markdown()` generates docs/configuration.md's tables from it.
+
+Parsing rules: unknown keys are refused (a typo must never fall back to a default); an int is
+accepted where a float is expected, a bool never where a number is; every error is a
+`ConfigError` naming the key path, e.g. `$.loop.rate_hz: expected float, got str '25'`.
+`schema_version` must be present and equal `SCHEMA_VERSION`; retired keys are never reused.
+
+The effective configuration — defaults filled in, the mission file inlined — is written back as
+TOML by `dump_config`; that text and its SHA-256 (`config_text_and_hash`) go into the recording
+header, so a replay builds exactly the same Core.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+from kpiod.control.cascade import CascadeGains
+
+SCHEMA_VERSION = 1
+PACKAGED_MODEL = Path(__file__).parent / "data" / "default_model.npz"
+
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+Range2 = tuple[float, float]
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message names the key path and the fault."""
+
+
+def _key(default: Any, doc: str, unit: str = "", lo: float | None = None,
+         hi: float | None = None, **extra: Any) -> Any:
+    """A config field: default, meaning, unit and inclusive range (checked at load)."""
+    metadata = {"doc": doc, "unit": unit, **extra}
+    if lo is not None or hi is not None:
+        metadata["range"] = (lo, hi)
+    if dataclasses.is_dataclass(default):
+        return field(default_factory=type(default), metadata=metadata)
+    return field(default=default, metadata=metadata)
+
+
+# --- sections ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    """The control loop's clock."""
+
+    rate_hz: float = _key(25.0, "Loop rate; Δt = 1/rate_hz must equal the model file's Δt.",
+                          "Hz", 1, 200)
+    late_window_s: float = _key(1.0, "Window over which late (skipped) ticks are counted.",
+                                "s", 0.1, 60)
+    late_max: int = _key(5, "Late ticks within late_window_s that trigger HOLD (loop_late).",
+                         "ticks", 1, 10000)
+
+
+@dataclass(frozen=True, slots=True)
+class DvlConfig:
+    """The Water Linked A50 DVL: transport, mounting and staleness."""
+
+    transport: Literal["tcp", "serial"] = _key("tcp", "tcp: JSON on TCP; serial: the A50's "
+                                               "serial protocol.")
+    host: str = _key("192.168.194.95", "A50 address (tcp transport).")
+    port: int = _key(16171, "A50 TCP JSON port.", "", 1, 65535)
+    serial_device: str = _key("/dev/ttyUSB0", "Serial device (serial transport).")
+    serial_baud: int = _key(115200, "Serial baud rate (serial transport).", "Bd", 1200, 4000000)
+    yaw_offset_deg: float = _key(0.0, "A50 yaw relative to body x, clockwise from above, on top "
+                                 "of the DVL's own mounting_rotation_offset.", "deg", -180, 180)
+    lever_arm_m: Vec3 = _key((0.0, 0.0, 0.0), "A50 origin relative to the centre of gravity, "
+                             "body FRD.", "m", -2, 2)
+    watchdog_s: float = _key(0.6, "A velocity older than this is stale: u, v, w (and x, y) are "
+                             "masked and the state goes DEGRADED.", "s", 0.05, 10)
+    use_dead_reckoning: bool = _key(False, "x, y from the A50's dead-reckoning report rotated "
+                                    "into the mission frame, instead of integrating velocity.")
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotConfig:
+    """The ArduSub autopilot link (MAVLink2)."""
+
+    endpoint: str = _key("udpout:127.0.0.1:14550", "MAVLink endpoint in pymavlink syntax: "
+                         "udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, serial:DEVICE:BAUD. "
+                         "On BlueOS: tcp:127.0.0.1:5777 or a dedicated router endpoint.",
+                         pattern=r"^(udpin|udpout|udpbcast|tcp|tcpin):[^:\s]+:\d{1,5}$"
+                                 r"|^serial:[^:\s]+:\d+$",
+                         form="an endpoint udpin|udpout|udpbcast|tcp|tcpin:HOST:PORT or "
+                              "serial:DEVICE:BAUD")
+    target_system: int = _key(1, "The autopilot's system id.", "", 1, 255)
+    target_component: int = _key(1, "The autopilot's component id.", "", 1, 255)
+    source_system: int = _key(255, "The daemon's own system id. ArduSub accepts overrides only "
+                              "from SYSID_MYGCS (MAV_GCS_SYSID on master, default 255); sharing "
+                              "255 with the topside masks tether loss from ArduSub's own GCS and "
+                              "pilot failsafes (the daemon's topside watchdog covers that).",
+                              "", 1, 255)
+    source_component: int = _key(191, "The daemon's component id. 191 (onboard computer): "
+                                 "Cockpit disables its joystick only on 255/190 or 255/240.",
+                                 "", 1, 255)
+    mode: Literal["stabilize", "manual"] = _key("stabilize", "The ArduSub mode the daemon "
+                                                "engages in; any other mode disengages it.")
+    output: Literal["rc_override", "manual_control", "can"] = _key(
+        "rc_override", "rc_override: absolute PWM on ch1-6; manual_control: sticks x1000 "
+        "(needs ArduSub's pilot gain at 1.0); can: DroneCAN thruster commands.")
+    depth_source: Literal["scaled_pressure2", "scaled_pressure", "scaled_pressure3"] = _key(
+        "scaled_pressure2", "The message whose press_abs is the external (Bar30) sensor.")
+    surface_pressure_hpa: float = _key(0.0, "Surface pressure; 0 = capture it from the first "
+                                       "surface_samples samples at start-up (start at the "
+                                       "surface, or set it when restarting submerged).",
+                                       "hPa", 0, 2000)
+    surface_samples: int = _key(25, "Pressure samples averaged for the surface capture.",
+                                "", 1, 1000)
+    water_specific_gravity: float = _key(1.0, "Water density / 1000 kg/m³ (fresh 1.0, sea "
+                                         "1.024).", "", 0.9, 1.1)
+    heartbeat_watchdog_s: float = _key(2.5, "Autopilot HEARTBEAT age that releases the "
+                                       "override (armed state and mode unknown).", "s", 0.5, 30)
+    attitude_watchdog_s: float = _key(0.3, "ATTITUDE age beyond which ψ, r (and x, y) are "
+                                      "masked and the state goes HOLD.", "s", 0.04, 10)
+    depth_watchdog_s: float = _key(0.5, "Depth sample age beyond which z is masked and the "
+                                   "state goes HOLD.", "s", 0.04, 10)
+    stream_rate_hz: float = _key(25.0, "Rate requested for ATTITUDE and the depth message "
+                                 "(MAV_CMD_SET_MESSAGE_INTERVAL).", "Hz", 1, 50)
+    interval_reassert_s: float = _key(10.0, "Period of re-sending the interval requests (rates "
+                                      "are per link; another client may change them).",
+                                      "s", 1, 600)
+    signing_key_file: str = _key("", "MAVLink2 signing key file, used by the shell; empty = "
+                                 "unsigned.")
+
+
+@dataclass(frozen=True, slots=True)
+class TopsideConfig:
+    """The ground station (QGroundControl, Cockpit) whose heartbeat proves the tether alive."""
+
+    system_id: int = _key(255, "The ground station's system id.", "", 1, 255)
+    component_id: int = _key(0, "The ground station's component id; 0 = any component other "
+                             "than the daemon's own.", "", 0, 255)
+    heartbeat_watchdog_s: float = _key(3.0, "Topside HEARTBEAT age that triggers loss_action; "
+                                       "armed on the first topside heartbeat.", "s", 0.5, 60)
+    loss_action: Literal["hold", "surface", "release"] = _key(
+        "surface", "Failsafe on topside loss while engaged (the daemon's overrides hide it from "
+        "ArduSub's FS_GCS).")
+
+
+@dataclass(frozen=True, slots=True)
+class CascadeConfig:
+    """Cascade gains (kpiod.control.cascade.CascadeGains), per axis x/surge, y/sway, z/heave,
+    yaw; the speed and command limits live in [safety]."""
+
+    kp_pos: Vec4 = _key((0.35, 0.35, 0.35, 0.35), "Outer P: m/s per m; yaw rad/s per rad.",
+                        "1/s", 0, 100)
+    kd_pos: Vec4 = _key((0.1, 0.1, 0.1, 0.1), "Outer D on the measurement: m/s per m/s.",
+                        "", 0, 100)
+    kp_vel: Vec4 = _key((120.0, 120.0, 150.0, 12.0), "Inner P: N per m/s; yaw N·m per rad/s.",
+                        "N·s/m", 0, 10000)
+    ki_vel: Vec4 = _key((40.0, 40.0, 60.0, 4.0), "Inner I: N per m; yaw N·m per rad.",
+                        "N/m", 0, 10000)
+    kd_vel: Vec4 = _key((0.0, 0.0, 0.0, 0.0), "Inner D on the measurement: N·s per m/s; yaw "
+                        "N·m·s per rad/s.", "N·s²/m", 0, 10000)
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    """Which controller, with which model and delay."""
+
+    kind: Literal["kpio", "kpo", "pid", "kpio-exact"] = _key(
+        "kpio", "kpio: the paper's PI observer-predictor chain; kpo: without the integral "
+        "state; pid: the cascade on the measurement; kpio-exact: PI observer + exact rollout.")
+    assumed_delay_s: float = _key(2.0, "Input delay τ the predictors see ahead (whole ticks).",
+                                  "s", 0, 10)
+    n_predictors: int = _key(0, "Predictors in the chain (τ/n whole); 0 = the stored design "
+                             "with the fastest link.", "", 0, 250)
+    model_file: str = _key("", "Model file (.npz); empty = the packaged "
+                           "kpiod/data/default_model.npz.")
+    allow_sim_model: bool = _key(False, "Accept a model fitted on simulated data "
+                                 "(metadata training_source = 'sim'); keep false on a vehicle.")
+    max_link_time_constant_s: float = _key(10.0, "Refuse a predictor link slower than this.",
+                                           "s", 0.1, 1000)
+    cascade: CascadeConfig = _key(CascadeConfig(), "Cascade gains.")
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyConfig:
+    """Limits and the failsafe policy (the states are in kpiod/safety.py)."""
+
+    depth_max_m: float = _key(30.0, "Depth beyond which the vehicle SURFACEs.", "m", 0.5, 300)
+    geofence_x_m: Range2 = _key((-50.0, 50.0), "Allowed x (north) in the mission frame; "
+                                "outside: HOLD.", "m", -10000, 10000)
+    geofence_y_m: Range2 = _key((-50.0, 50.0), "Allowed y (east) in the mission frame; "
+                                "outside: HOLD.", "m", -10000, 10000)
+    speed_max_mps: Vec3 = _key((0.5, 0.5, 0.4), "Outer-loop body speed limit u, v, w (u, v "
+                               "jointly, as an ellipse).", "m/s", 0, 3)
+    yaw_rate_max_rps: float = _key(0.6, "Outer-loop yaw rate limit.", "rad/s", 0, 3)
+    force_max_n: Vec3 = _key((129.0, 129.0, 160.0), "Command limit X, Y, Z.", "N", 0, 500)
+    yaw_moment_max_nm: float = _key(34.5, "Command limit N.", "N·m", 0, 200)
+    force_rate_max_nps: Vec3 = _key((600.0, 600.0, 600.0), "Command rate limit X, Y, Z.",
+                                    "N/s", 0, 100000)
+    yaw_moment_rate_max_nmps: float = _key(150.0, "Command rate limit N.", "N·m/s", 0, 100000)
+    dvl_degraded_max_s: float = _key(3.0, "DVL gap (beyond dvl.watchdog_s) tolerated in "
+                                     "DEGRADED, the predictor carrying the pose; then HOLD.",
+                                     "s", 0, 60)
+    hold_action: Literal["hold", "neutral"] = _key(
+        "hold", "HOLD: hold the pose at entry with the axes still measured (others neutral), "
+        "or neutral on every axis.")
+    surface_thrust_n: float = _key(30.0, "Upward thrust in SURFACE (0 = neutral, buoyancy "
+                                   "only).", "N", 0, 150)
+    leak_action: Literal["surface", "hold", "release", "warn"] = _key(
+        "surface", "Failsafe when the autopilot reports a leak (warn = event only).")
+    battery_min_v: float = _key(0.0, "Battery voltage below which the vehicle SURFACEs; 0 = "
+                                "off.", "V", 0, 60)
+    hysteresis_ticks: int = _key(25, "Ticks a cause must stay clear before DEGRADED or HOLD "
+                                 "recovers.", "ticks", 1, 10000)
+    competing_pilot_s: float = _key(1.0, "Another pilot stream (MANUAL_CONTROL or override from "
+                                    "another id) within this refuses engage.", "s", 0.1, 60)
+    neutral_ticks: int = _key(5, "Neutral overrides sent before any release (start, stop, "
+                              "failsafe).", "ticks", 5, 250)
+    release_ticks: int = _key(5, "Release overrides (0) sent, repeated, after the neutral "
+                              "ones.", "ticks", 1, 250)
+
+
+@dataclass(frozen=True, slots=True)
+class Waypoint:
+    """A set-point of the mission: local NED (m), yaw (rad), held for hold_s once reached."""
+
+    x_m: float = _key(0.0, "North.", "m", -10000, 10000)
+    y_m: float = _key(0.0, "East.", "m", -10000, 10000)
+    z_m: float = _key(0.0, "Depth (down).", "m", 0, 300)
+    yaw_rad: float = _key(0.0, "Heading, from north, clockwise.", "rad", -7, 7)
+    hold_s: float = _key(0.0, "Time held once accepted before the next waypoint.", "s", 0, 86400)
+
+
+@dataclass(frozen=True, slots=True)
+class MissionPlan:
+    """A mission: waypoints and how they are followed (also the format of a mission file)."""
+
+    accept_radius_m: float = _key(0.3, "Distance to a waypoint that accepts it.", "m",
+                                  0.01, 100)
+    accept_yaw_rad: float = _key(0.1, "Heading error that accepts a waypoint.", "rad",
+                                 0.001, 3.1416)
+    speed_mps: float = _key(0.0, "Speed of the reference along each leg; 0 = a step to each "
+                            "waypoint.", "m/s", 0, 2)
+    yaw_rate_rps: float = _key(0.0, "Turn rate of the reference yaw; 0 = a step.", "rad/s",
+                               0, 2)
+    repeat: bool = _key(False, "Start over after the last waypoint (else hold it).")
+    waypoints: tuple[Waypoint, ...] = _key((), "[[mission.waypoints]] tables, in order.")
+
+
+@dataclass(frozen=True, slots=True)
+class MissionConfig(MissionPlan):
+    """The configured mission, started by `kpiod ctl mission`."""
+
+    file: str = _key("", "Mission file (TOML, the keys of this section without `file`), read at "
+                     "load and inlined; empty = the waypoints here.")
+
+
+@dataclass(frozen=True, slots=True)
+class DelayConfig:
+    """An injected input delay before the output (reproduces the paper's experiments)."""
+
+    delay_s: float = _key(0.0, "Injected delay (whole ticks); failsafe commands bypass it.",
+                          "s", 0, 10)
+
+
+@dataclass(frozen=True, slots=True)
+class RecordConfig:
+    """The recorder (kpiod/record)."""
+
+    enabled: bool = _key(True, "Record rx, tx, events and per-tick summaries.")
+    directory: str = _key("/var/lib/kpiod/recordings", "Where recordings are written.")
+    rotate_mb: float = _key(256.0, "Segment size at which a recording rotates.", "MB",
+                            1, 100000)
+
+
+@dataclass(frozen=True, slots=True)
+class CtlConfig:
+    """The local control socket (`kpiod ctl`)."""
+
+    socket_path: str = _key("/run/kpiod/ctl.sock", "Unix socket for JSON-line commands.")
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    """The whole configuration file."""
+
+    schema_version: int = _key(SCHEMA_VERSION, "Configuration schema version (required).",
+                               "", 1, 1000)
+    loop: LoopConfig = _key(LoopConfig(), "The control loop.")
+    dvl: DvlConfig = _key(DvlConfig(), "The DVL.")
+    autopilot: AutopilotConfig = _key(AutopilotConfig(), "The autopilot link.")
+    topside: TopsideConfig = _key(TopsideConfig(), "The ground station.")
+    controller: ControllerConfig = _key(ControllerConfig(), "The controller.")
+    safety: SafetyConfig = _key(SafetyConfig(), "Limits and failsafes.")
+    mission: MissionConfig = _key(MissionConfig(), "The mission.")
+    delay: DelayConfig = _key(DelayConfig(), "Injected delay.")
+    record: RecordConfig = _key(RecordConfig(), "Recording.")
+    ctl: CtlConfig = _key(CtlConfig(), "Control socket.")
+
+
+# --- the walker ---------------------------------------------------------------------------------
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, dict):
+        return "table"
+    if isinstance(value, list):
+        return "array"
+    text = repr(value)
+    return f"{type(value).__name__} {text if len(text) <= 40 else text[:37] + '...'}"
+
+
+def _type_name(tp: Any) -> str:
+    if dataclasses.is_dataclass(tp):
+        return "table"
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(c) for c in get_args(tp))
+    if origin is tuple:
+        args = get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"array of {_type_name(args[0])}"
+        return f"array of {len(args)} {_type_name(args[0])}"
+    return tp.__name__
+
+
+def _check_range(value: float, meta: dict, path: str) -> None:
+    if "range" not in meta:
+        return
+    lo, hi = meta["range"]
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        unit = f" {meta['unit']}" if meta.get("unit") else ""
+        raise ConfigError(f"{path}: {value!r} outside [{lo}, {hi}]{unit}")
+
+
+def _convert(tp: Any, value: Any, path: str, meta: dict) -> Any:
+    expected = f"{path}: expected {_type_name(tp)}, got {_describe(value)}"
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(expected)
+        return _build(tp, value, path)
+    origin = get_origin(tp)
+    if origin is Literal:
+        if not isinstance(value, str) or value not in get_args(tp):
+            raise ConfigError(expected)
+        return value
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, list):
+            raise ConfigError(expected)
+        if len(args) == 2 and args[1] is Ellipsis:
+            args = (args[0],) * len(value)
+        elif len(value) != len(args):
+            raise ConfigError(f"{path}: expected {_type_name(tp)}, got {len(value)} values")
+        return tuple(_convert(a, v, f"{path}[{i}]", meta)
+                     for i, (a, v) in enumerate(zip(args, value, strict=True)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(expected)
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(expected)
+        _check_range(value, meta, path)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(expected)
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{path}: expected a finite float, got {value!r}")
+        _check_range(value, meta, path)
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(expected)
+        pattern = meta.get("pattern")
+        if pattern is not None and not re.match(pattern, value):
+            raise ConfigError(f"{path}: expected {meta.get('form', pattern)}, got "
+                              f"{_describe(value)}")
+        return value
+    raise TypeError(f"config schema type {tp!r} at {path} is not supported")
+
+
+def _build(cls: type, data: dict, path: str) -> Any:
+    hints = get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; known: {names}")
+    values = {f.name: _convert(hints[f.name], data[f.name], f"{path}.{f.name}", f.metadata)
+              for f in dataclasses.fields(cls) if f.name in data}
+    return cls(**values)
+
+
+# --- loading ------------------------------------------------------------------------------------
+
+
+def parse_config(text: str, base_dir: Path | None = None) -> Config:
+    """A Config from TOML text; a mission file is read relative to base_dir (default: cwd)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"$: not valid TOML: {err}") from err
+    if "schema_version" not in data:
+        raise ConfigError(f"$: missing key 'schema_version' (this kpiod reads {SCHEMA_VERSION})")
+    version = data["schema_version"]
+    if version != SCHEMA_VERSION or isinstance(version, bool):
+        raise ConfigError(f"$.schema_version: {_describe(version)} is not supported; this kpiod "
+                          f"reads schema_version = {SCHEMA_VERSION}")
+    config = _build(Config, data, "$")
+    if config.mission.file:
+        config = _inline_mission(config, base_dir or Path.cwd())
+    _check_consistency(config)
+    return config
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a configuration file; ConfigError names the file and the key path."""
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read: {err.strerror or err}") from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text ({err})") from err
+    try:
+        return parse_config(text, path.parent)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from err
+
+
+def parse_mission(text: str) -> MissionPlan:
+    """A mission plan from TOML text (a mission file, or `kpiod ctl mission`'s content)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"mission: not valid TOML: {err}") from err
+    return _build(MissionPlan, data, "mission")
+
+
+def _inline_mission(config: Config, base_dir: Path) -> Config:
+    mission = config.mission
+    if mission.waypoints:
+        raise ConfigError("$.mission: give either waypoints or file, not both")
+    path = Path(mission.file)
+    path = path if path.is_absolute() else base_dir / path
+    try:
+        plan = parse_mission(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError(f"$.mission.file: cannot read {path}: {err.strerror or err}") from err
+    except (ConfigError, UnicodeDecodeError) as err:
+        raise ConfigError(f"$.mission.file {path}: {err}") from err
+    inlined = MissionConfig(**{f.name: getattr(plan, f.name)
+                               for f in dataclasses.fields(MissionPlan)})
+    return dataclasses.replace(config, mission=inlined)
+
+
+def ticks(seconds: float, rate_hz: float) -> int:
+    """A duration in whole loop ticks (rounded, at least 1 for a positive duration)."""
+    n = int(round(seconds * rate_hz))
+    return max(n, 1) if seconds > 0.0 else 0
+
+
+def _check_consistency(config: Config) -> None:
+    """Rules between keys (ranges of single keys are checked by the walker)."""
+    s, rate = config.safety, config.loop.rate_hz
+    for name in ("geofence_x_m", "geofence_y_m"):
+        lo, hi = getattr(s, name)
+        if not lo < hi:
+            raise ConfigError(f"$.safety.{name}: lower bound {lo} must be below upper {hi}")
+    for i, wp in enumerate(config.mission.waypoints):
+        problem = check_setpoint(s, wp.x_m, wp.y_m, wp.z_m)
+        if problem:
+            raise ConfigError(f"$.mission.waypoints[{i}]: {problem}")
+    n, tau = config.controller.n_predictors, ticks(config.controller.assumed_delay_s, rate)
+    if n and (tau == 0 or tau % n):
+        raise ConfigError(f"$.controller.n_predictors: {n} does not divide τ = {tau} ticks "
+                          f"({config.controller.assumed_delay_s} s at {rate} Hz)")
+    if s.dvl_degraded_max_s and s.dvl_degraded_max_s < config.dvl.watchdog_s:
+        raise ConfigError(f"$.safety.dvl_degraded_max_s: {s.dvl_degraded_max_s} s is shorter "
+                          f"than $.dvl.watchdog_s = {config.dvl.watchdog_s} s")
+    if (config.topside.system_id == config.autopilot.source_system
+            and config.topside.component_id == config.autopilot.source_component):
+        raise ConfigError("$.topside.component_id: equals the daemon's own "
+                          "$.autopilot.source_system/source_component")
+
+
+def check_setpoint(safety: SafetyConfig, x: float, y: float, z: float) -> str | None:
+    """Why a set-point (local NED, m) is refused, or None: outside the geofence or depth range."""
+    values = (x, y, z)
+    if not all(math.isfinite(v) for v in values):
+        return f"set-point {values} is not finite"
+    if not safety.geofence_x_m[0] <= x <= safety.geofence_x_m[1]:
+        return f"x = {x} m outside the geofence {list(safety.geofence_x_m)} m"
+    if not safety.geofence_y_m[0] <= y <= safety.geofence_y_m[1]:
+        return f"y = {y} m outside the geofence {list(safety.geofence_y_m)} m"
+    if not 0.0 <= z <= safety.depth_max_m:
+        return f"z = {z} m outside [0, {safety.depth_max_m}] m (depth_max_m)"
+    return None
+
+
+def cascade_gains(config: Config) -> CascadeGains:
+    """The cascade's gains ([controller.cascade]) with the limits of [safety]."""
+    g, s = config.controller.cascade, config.safety
+    return CascadeGains(
+        kp_pos=g.kp_pos, kd_pos=g.kd_pos, kp_vel=g.kp_vel, ki_vel=g.ki_vel, kd_vel=g.kd_vel,
+        speed_max=(*s.speed_max_mps, s.yaw_rate_max_rps),
+        command_max=(*s.force_max_n, s.yaw_moment_max_nm),
+        rate_max=(*s.force_rate_max_nps, s.yaw_moment_rate_max_nmps),
+    )
+
+
+def model_path(config: Config) -> Path:
+    """The model file the configuration names (the packaged default when empty)."""
+    return Path(config.controller.model_file) if config.controller.model_file else PACKAGED_MODEL
+
+
+# --- the effective configuration as TOML --------------------------------------------------------
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a valid TOML basic string
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"no TOML form for {value!r}")
+
+
+def _dump_table(obj: Any, prefix: str, lines: list[str]) -> None:
+    subtables, arrays = [], []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            subtables.append((f.name, value))
+        elif isinstance(value, tuple) and value and dataclasses.is_dataclass(value[0]):
+            arrays.append((f.name, value))
+        else:
+            lines.append(f"{f.name} = {_toml_value(value)}")
+    for name, items in arrays:
+        for item in items:
+            lines.append(f"\n[[{prefix}{name}]]")
+            _dump_table(item, f"{prefix}{name}.", lines)
+    for name, table in subtables:
+        lines.append(f"\n[{prefix}{name}]")
+        _dump_table(table, f"{prefix}{name}.", lines)
+
+
+def dump_config(config: Config) -> str:
+    """The effective configuration as TOML: every key, defaults filled in, mission inlined.
+    parse_config(dump_config(c)) == c."""
+    lines: list[str] = []
+    _dump_table(config, "", lines)
+    return "\n".join(lines) + "\n"
+
+
+def config_text_and_hash(config: Config) -> tuple[str, str]:
+    """The effective configuration text and its SHA-256 (hex), for the recording header."""
+    text = dump_config(config)
+    return text, hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+# --- the reference --------------------------------------------------------------------------------
+
+
+def _sections(cls: type, prefix: str) -> list[tuple[str, type]]:
+    out = [(prefix, cls)]
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            out += _sections(tp, f"{prefix}.{f.name}" if prefix else f.name)
+        elif get_origin(tp) is tuple and dataclasses.is_dataclass(get_args(tp)[0]):
+            out += _sections(get_args(tp)[0], f"{prefix}.{f.name}[]")
+    return out
+
+
+def _default_text(f: dataclasses.Field) -> str:
+    if f.default is not dataclasses.MISSING:
+        return _toml_value(f.default) if f.default != () else "[]"
+    return "(table)"
+
+
+def reference_markdown() -> str:
+    """The key reference of docs/configuration.md, generated from the field metadata."""
+    parts = []
+    for name, cls in _sections(Config, ""):
+        hints = get_type_hints(cls)
+        rows = [f"### `[{name}]`" if name else "### top level", "",
+                (cls.__doc__ or "").split("\n\n")[0].replace("\n", " ").strip(), "",
+                "| key | type | default | unit | range | meaning |", "|---|---|---|---|---|---|"]
+        for f in dataclasses.fields(cls):
+            tp = hints[f.name]
+            if dataclasses.is_dataclass(tp):
+                continue
+            meta = f.metadata
+            rng = meta.get("range")
+            rng_text = f"{rng[0]} … {rng[1]}" if rng else ""
+            doc = meta.get("doc", "").replace("|", "\\|")
+            type_text = _type_name(tp).replace("|", "\\|")
+            rows.append(f"| `{f.name}` | {type_text} | `{_default_text(f)}` | "
+                        f"{meta.get('unit', '')} | {rng_text} | {doc} |")
+        parts.append("\n".join(rows))
+    return "\n\n".join(parts) + "\n"

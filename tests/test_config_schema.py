@@ -1,0 +1,194 @@
+"""The configuration schema: errors name the key path, the shipped files agree with the schema."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import get_type_hints
+
+import pytest
+
+from kpiod.config import (
+    Config,
+    ConfigError,
+    cascade_gains,
+    config_text_and_hash,
+    dump_config,
+    load_config,
+    parse_config,
+    parse_mission,
+    reference_markdown,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+HEAD = "schema_version = 1\n"
+
+
+def error_of(text: str) -> str:
+    with pytest.raises(ConfigError) as info:
+        parse_config(text)
+    return str(info.value)
+
+
+def test_the_shipped_example_loads_and_equals_the_defaults():
+    assert load_config(ROOT / "etc" / "kpiod.toml") == Config()
+
+
+def _keys(cls, prefix=""):
+    hints = get_type_hints(cls)
+    keys = set()
+    for f in dataclasses.fields(cls):
+        path = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(hints[f.name]):
+            keys |= _keys(hints[f.name], path + ".")
+        else:
+            keys.add(path)
+    return keys
+
+
+def test_the_shipped_example_spells_out_every_key():
+    import tomllib
+
+    data = tomllib.loads((ROOT / "etc" / "kpiod.toml").read_text())
+
+    def flatten(table, prefix=""):
+        out = set()
+        for key, value in table.items():
+            if isinstance(value, dict):
+                out |= flatten(value, f"{prefix}{key}.")
+            else:
+                out.add(f"{prefix}{key}")
+        return out
+
+    assert flatten(data) == _keys(Config)
+
+
+def test_the_reference_doc_holds_the_generated_tables():
+    doc = (ROOT / "docs" / "configuration.md").read_text()
+    assert reference_markdown() in doc
+
+
+def test_a_string_where_a_float_belongs_names_the_key_and_the_type():
+    assert error_of(HEAD + "[loop]\nrate_hz = '25'\n") == (
+        "$.loop.rate_hz: expected float, got str '25'")
+
+
+def test_an_unknown_key_is_refused_with_its_section():
+    message = error_of(HEAD + "[loop]\nrate = 25\n")
+    assert message.startswith("$.loop: unknown key(s) ['rate']")
+
+
+def test_an_unknown_section_is_refused():
+    assert error_of(HEAD + "[lop]\nrate_hz = 25\n").startswith("$: unknown key(s) ['lop']")
+
+
+def test_a_value_out_of_range_names_the_range_and_unit():
+    assert error_of(HEAD + "[loop]\nrate_hz = 500\n") == (
+        "$.loop.rate_hz: 500.0 outside [1, 200] Hz")
+
+
+def test_an_element_out_of_range_names_its_index():
+    assert error_of(HEAD + "[dvl]\nlever_arm_m = [0.0, 5.0, 0.0]\n") == (
+        "$.dvl.lever_arm_m[1]: 5.0 outside [-2, 2] m")
+
+
+def test_an_int_is_accepted_for_a_float():
+    assert parse_config(HEAD + "[loop]\nrate_hz = 25\n").loop.rate_hz == 25.0
+
+
+def test_a_bool_is_never_a_number():
+    assert error_of(HEAD + "[loop]\nlate_max = true\n") == (
+        "$.loop.late_max: expected int, got bool True")
+    assert error_of(HEAD + "[dvl]\nuse_dead_reckoning = 1\n") == (
+        "$.dvl.use_dead_reckoning: expected bool, got int 1")
+
+
+def test_a_choice_outside_the_list_names_the_choices():
+    assert error_of(HEAD + "[autopilot]\nmode = 'guided'\n") == (
+        "$.autopilot.mode: expected one of 'stabilize', 'manual', got str 'guided'")
+
+
+def test_a_vector_of_the_wrong_length_is_refused():
+    assert error_of(HEAD + "[dvl]\nlever_arm_m = [1.0, 2.0]\n") == (
+        "$.dvl.lever_arm_m: expected array of 3 float, got 2 values")
+
+
+def test_a_malformed_endpoint_is_refused():
+    assert "$.autopilot.endpoint: expected an endpoint" in error_of(
+        HEAD + "[autopilot]\nendpoint = 'localhost'\n")
+    ok = parse_config(HEAD + "[autopilot]\nendpoint = 'tcp:127.0.0.1:5777'\n")
+    assert ok.autopilot.endpoint == "tcp:127.0.0.1:5777"
+
+
+def test_schema_version_is_required_and_checked():
+    assert error_of("[loop]\nrate_hz = 25\n").startswith("$: missing key 'schema_version'")
+    assert error_of("schema_version = 2\n").startswith("$.schema_version: int 2 is not supported")
+
+
+def test_invalid_toml_is_a_config_error():
+    assert error_of("schema_version = = 1\n").startswith("$: not valid TOML")
+
+
+def test_load_config_names_the_file(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(HEAD + "[loop]\nrate_hz = 'x'\n")
+    with pytest.raises(ConfigError, match=r"bad\.toml: \$\.loop\.rate_hz: expected float"):
+        load_config(path)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
+
+
+def test_an_inverted_geofence_is_refused():
+    assert error_of(HEAD + "[safety]\ngeofence_x_m = [5.0, -5.0]\n").startswith(
+        "$.safety.geofence_x_m: lower bound 5.0 must be below upper -5.0")
+
+
+def test_a_waypoint_outside_the_geofence_is_refused():
+    text = HEAD + "[[mission.waypoints]]\nx_m = 80.0\nz_m = 1.0\n"
+    assert error_of(text).startswith("$.mission.waypoints[0]: x = 80.0 m outside the geofence")
+
+
+def test_n_predictors_must_divide_the_delay():
+    assert error_of(HEAD + "[controller]\nn_predictors = 7\n").startswith(
+        "$.controller.n_predictors: 7 does not divide τ = 50 ticks")
+    assert parse_config(HEAD + "[controller]\nn_predictors = 10\n").controller.n_predictors == 10
+
+
+def test_a_mission_file_is_inlined_relative_to_the_config(tmp_path):
+    (tmp_path / "square.toml").write_text(
+        "accept_radius_m = 0.5\n[[waypoints]]\nx_m = 1.0\nz_m = 2.0\nhold_s = 3\n")
+    (tmp_path / "kpiod.toml").write_text(HEAD + "[mission]\nfile = 'square.toml'\n")
+    config = load_config(tmp_path / "kpiod.toml")
+    assert config.mission.accept_radius_m == 0.5
+    assert config.mission.waypoints[0].x_m == 1.0 and config.mission.waypoints[0].hold_s == 3.0
+    # the effective text is self-contained: it parses without the mission file
+    assert parse_config(dump_config(config)) == config
+
+
+def test_a_bad_mission_file_names_the_file_and_key(tmp_path):
+    (tmp_path / "m.toml").write_text("[[waypoints]]\nx_m = 'north'\n")
+    (tmp_path / "kpiod.toml").write_text(HEAD + "[mission]\nfile = 'm.toml'\n")
+    with pytest.raises(ConfigError, match=r"m\.toml: mission\.waypoints\[0\]\.x_m: expected float"):
+        load_config(tmp_path / "kpiod.toml")
+
+
+def test_parse_mission_refuses_unknown_keys():
+    with pytest.raises(ConfigError, match=r"mission\.waypoints\[0\]: unknown key\(s\) \['x'\]"):
+        parse_mission("[[waypoints]]\nx = 1.0\n")
+
+
+def test_the_effective_text_round_trips_and_hashes_stably():
+    config = parse_config(HEAD + "[controller]\nkind = 'pid'\n[[mission.waypoints]]\nx_m = 1.5\n")
+    text, digest = config_text_and_hash(config)
+    assert parse_config(text) == config
+    assert config_text_and_hash(parse_config(text)) == (text, digest)
+    assert len(digest) == 64
+
+
+def test_the_cascade_gains_take_the_safety_limits():
+    config = parse_config(HEAD + "[safety]\nspeed_max_mps = [0.3, 0.2, 0.1]\n"
+                          "yaw_rate_max_rps = 0.4\nforce_max_n = [50.0, 60.0, 70.0]\n")
+    gains = cascade_gains(config)
+    assert gains.speed_max == (0.3, 0.2, 0.1, 0.4)
+    assert gains.command_max == (50.0, 60.0, 70.0, 34.5)
+    assert gains.kp_vel == config.controller.cascade.kp_vel
