@@ -27,7 +27,8 @@ def excerpt(text: str | bytes) -> str:
 
 @dataclass(slots=True)
 class DvlStats:
-    """Counters of one decoder. Keys of `records` and `errors` come from a fixed set of codes."""
+    """Counters of one decoder. `records` is keyed by JSON type or serial sentence (wrz, wrp…),
+    `errors` by the fixed reason codes of DvlError; `unknown` counts ignored types/sentences."""
 
     lines: int = 0
     records: dict[str, int] = field(default_factory=dict)
