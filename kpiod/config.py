@@ -205,9 +205,10 @@ class SafetyConfig:
     force_rate_max_nps: Vec3 = _key((600.0, 600.0, 600.0), "Command rate limit X, Y, Z.",
                                     "N/s", 0, 100000)
     yaw_moment_rate_max_nmps: float = _key(150.0, "Command rate limit N.", "N·m/s", 0, 100000)
-    dvl_degraded_max_s: float = _key(3.0, "DVL gap (beyond dvl.watchdog_s) tolerated in "
-                                     "DEGRADED, the predictor carrying the pose; then HOLD.",
-                                     "s", 0, 60)
+    dvl_degraded_max_s: float = _key(3.0, "Longest DVL gap (time since the last valid "
+                                     "velocity) before HOLD; between dvl.watchdog_s and this "
+                                     "the state is DEGRADED, the predictor carrying the pose.",
+                                     "s", 0.05, 60)
     hold_action: Literal["hold", "neutral"] = _key(
         "hold", "HOLD: hold the pose at entry with the axes still measured (others neutral), "
         "or neutral on every axis.")
@@ -215,8 +216,10 @@ class SafetyConfig:
                                    "only).", "N", 0, 150)
     leak_action: Literal["surface", "hold", "release", "warn"] = _key(
         "surface", "Failsafe when the autopilot reports a leak (warn = event only).")
-    battery_min_v: float = _key(0.0, "Battery voltage below which the vehicle SURFACEs; 0 = "
-                                "off.", "V", 0, 60)
+    battery_min_v: float = _key(0.0, "Battery voltage below which (for battery_low_s) the "
+                                "vehicle SURFACEs; 0 = off.", "V", 0, 60)
+    battery_low_s: float = _key(10.0, "Time the voltage must stay below battery_min_v (load "
+                                "sag is not a failsafe).", "s", 0, 600)
     hysteresis_ticks: int = _key(25, "Ticks a cause must stay clear before DEGRADED or HOLD "
                                  "recovers.", "ticks", 1, 10000)
     competing_pilot_s: float = _key(1.0, "Another pilot stream (MANUAL_CONTROL or override from "
@@ -484,7 +487,7 @@ def _check_consistency(config: Config) -> None:
     if n and (tau == 0 or tau % n):
         raise ConfigError(f"$.controller.n_predictors: {n} does not divide τ = {tau} ticks "
                           f"({config.controller.assumed_delay_s} s at {rate} Hz)")
-    if s.dvl_degraded_max_s and s.dvl_degraded_max_s < config.dvl.watchdog_s:
+    if s.dvl_degraded_max_s < config.dvl.watchdog_s:
         raise ConfigError(f"$.safety.dvl_degraded_max_s: {s.dvl_degraded_max_s} s is shorter "
                           f"than $.dvl.watchdog_s = {config.dvl.watchdog_s} s")
     if (config.topside.system_id == config.autopilot.source_system
