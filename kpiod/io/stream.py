@@ -165,20 +165,31 @@ class ReconnectingStream(ABC):
         self.status.up = True
         self.status.connects += 1
 
+    def _read_chunk(self, fd: int) -> bytes | None:
+        """One read: the bytes, or None when nothing is waiting; ``EOFError`` when the peer
+        closed (a zero-byte read of a socket), ``OSError`` when the read failed."""
+        try:
+            chunk = os.read(fd, READ_BYTES)
+        except BlockingIOError:
+            return None
+        if not chunk:
+            raise EOFError("closed by peer")
+        return chunk
+
     def _drain(self, now_ns: int) -> list[bytes]:
         fd = self._descriptor()
         chunks: list[bytes] = []
         for _ in range(MAX_READS_PER_CALL):
             try:
-                chunk = os.read(fd, READ_BYTES)
-            except BlockingIOError:
+                chunk = self._read_chunk(fd)
+            except EOFError as reason:
+                self._go_down(now_ns, str(reason))
                 break
             except OSError as error:
                 self.status.count_read_error(error)
                 self._go_down(now_ns, f"read failed: {error}")
                 break
-            if not chunk:
-                self._go_down(now_ns, "closed by peer")
+            if chunk is None:
                 break
             self.status.count_received(chunk)
             chunks.append(chunk)

@@ -1,0 +1,617 @@
+"""The daemon's shell: the clock, the transports, the recorder hand-off, sd_notify and signals
+around the pure ``Core.step(tick, now_ns, rx) -> (tx, events)`` (docs/architecture.md, "The
+daemon's pure core"; design.md §5; docs/daemon.md).
+
+One thread. Tick k is due at the absolute deadline t₀ + k·Δt on ``time.monotonic_ns()`` (no
+drift). The loop sleeps on a selector until the deadline, reading each transport as it turns
+readable; at the deadline it drains every transport into ``Rx``, steps the core, writes ``Tx``
+(signing MAVLink2 frames when a key is configured), hands rx, tx, summaries and timing to the
+recorder, logs the events, and pings the systemd watchdog. A tick that would start more than one
+period late is skipped, with every slot it missed: the next tick runs at once with
+``Rx.late = True`` (the core advances its predictors with the held command) and its tick number
+jumps, so tick·Δt stays the time since t₀; two ticks never run back to back to catch up.
+
+SIGTERM / SIGINT set ``Rx.signal = "term"``; the loop keeps ticking until the core reports
+``tx.done`` (neutral, then release, design.md §5), then flushes the recorder and returns 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import math
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+import traceback
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, TextIO
+
+from kpiod.io.journal import log_event, make_logger
+from kpiod.io.links import RX_SOURCES, LinkPlan, Links, plan_links
+from kpiod.io.realtime import configure_realtime, freeze_heap, thaw_heap
+from kpiod.io.signing import FrameSigner, SigningKeyError, load_signing_key
+from kpiod.io.status import NS_PER_S, MonotonicNs, Transport
+from kpiod.record.format import Channel, can_payload, encode_frame
+from kpiod.record.writer import RecordingWriter
+from kpiod.sdnotify import SdNotifier
+
+EXIT_OK = 0
+"""Clean stop: the core finished its shutdown sequence after SIGTERM / SIGINT."""
+EXIT_BAD_INPUT = 2
+"""Bad config, model, gains or signing key: nothing was opened."""
+EXIT_SETUP_FAILURE = 3
+"""A transport (socket, bus, control socket) or the recorder could not be opened."""
+EXIT_INTERNAL_FAULT = 4
+"""An exception escaped the core or the shell while ticking."""
+
+_RX_CHANNEL = {
+    "dvl": Channel.RX_DVL,
+    "autopilot": Channel.RX_AUTOPILOT,
+    "topside": Channel.RX_TOPSIDE,
+    "ctl": Channel.RX_CTL,
+}
+_SUMMARY_CHANNEL = {
+    "state": Channel.STATE,
+    "command": Channel.COMMAND,
+    "controller": Channel.CONTROLLER,
+}
+SELECT_SLACK_NS = 1_500_000
+"""epoll rounds its timeout up to whole ms: the selector sleeps until this close to the
+deadline, ``time.sleep`` (clock_nanosleep, ns resolution) does the rest."""
+GC_SLACK_NS = 5_000_000
+"""Generation-0 collection (once a second) only when at least this much of the period is left."""
+
+
+# --- the clock -----------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Slot:
+    """One tick to run: its number, its deadline t₀ + tick·Δt, when the loop woke for it (the
+    ``now_ns`` the core gets), and how many slots were skipped just before it (ns)."""
+
+    tick: int
+    deadline_ns: int
+    start_ns: int
+    skipped: int
+
+    @property
+    def late(self) -> bool:
+        return self.skipped > 0
+
+    @property
+    def late_ns(self) -> int:
+        return self.start_ns - self.deadline_ns
+
+
+class Scheduler:
+    """Absolute deadlines t₀ + k·Δt on ``clock`` (ns); ``wait_until(deadline_ns)`` sleeps (the
+    daemon's waits on its transports; tests advance a fake clock), so the arithmetic runs in
+    the tick domain without wall-clock sleeps."""
+
+    def __init__(
+        self, period_ns: int, clock: MonotonicNs, wait_until: Callable[[int], None]
+    ) -> None:
+        if period_ns <= 0:
+            raise ValueError(f"loop period {period_ns} ns must be positive")
+        self.period_ns = period_ns
+        self._clock = clock
+        self._wait_until = wait_until
+        self.t0_ns: int | None = None
+        self._next_tick = 0
+        self.skipped_slots = 0
+        self.late_ticks = 0
+
+    def start(self, t0_ns: int | None = None) -> None:
+        """Anchor tick 0 at ``t0_ns`` (default: now)."""
+        self.t0_ns = self._clock() if t0_ns is None else t0_ns
+        self._next_tick = 0
+
+    def deadline_ns(self, tick: int) -> int:
+        assert self.t0_ns is not None, "Scheduler.start() first"
+        return self.t0_ns + tick * self.period_ns
+
+    def next_slot(self) -> Slot:
+        """Wait for the next tick's deadline and return its slot. If the loop wakes a full
+        period or more past the deadline, that slot and any others already past are skipped:
+        the slot returned is the latest whose deadline has passed (late by less than Δt)."""
+        if self.t0_ns is None:
+            self.start()
+        tick = self._next_tick
+        deadline = self.deadline_ns(tick)
+        self._wait_until(deadline)
+        now = self._clock()
+        skipped = 0
+        if now - deadline >= self.period_ns:
+            latest = (now - self.t0_ns) // self.period_ns
+            skipped = latest - tick
+            tick, deadline = latest, self.deadline_ns(latest)
+            self.skipped_slots += skipped
+            self.late_ticks += 1
+        self._next_tick = tick + 1
+        return Slot(tick, deadline, now, skipped)
+
+
+class ReadinessWait:
+    """``wait_until(deadline_ns)`` for the daemon: sleeps on a selector over the transports'
+    descriptors and reads each one as it turns readable into ``inbox[source]``, then sleeps
+    the last fraction of a millisecond with ``time.sleep``. Registrations follow reconnects
+    (a new descriptor, or the same number reused); a descriptor that wakes the selector but
+    yields nothing is ignored for the rest of that wait, so it cannot spin the loop."""
+
+    def __init__(
+        self,
+        sources: Mapping[str, Transport],
+        inbox: Mapping[str, list[bytes]],
+        clock: MonotonicNs = time.monotonic_ns,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        self._sources = dict(sources)
+        self._inbox = inbox
+        self._clock = clock
+        self._sleep = sleep
+        self._selector = selectors.DefaultSelector()
+        self._registered: dict[str, tuple[int, int]] = {}
+
+    def _refresh(self) -> None:
+        for name, transport in self._sources.items():
+            identity = (transport.fileno(), transport.status.connects)
+            if self._registered.get(name) == identity:
+                continue
+            old = self._registered.pop(name, None)
+            if old is not None and old[0] >= 0:
+                self._selector.unregister(old[0])
+            if identity[0] >= 0:
+                self._selector.register(identity[0], selectors.EVENT_READ, name)
+            self._registered[name] = identity
+
+    def __call__(self, deadline_ns: int) -> None:
+        self._refresh()
+        quiet: set[str] = set()
+        while (remaining := deadline_ns - self._clock()) > 0:
+            if remaining <= SELECT_SLACK_NS:
+                self._sleep(remaining / NS_PER_S)
+                return
+            ready = self._selector.select((remaining - SELECT_SLACK_NS) / NS_PER_S)
+            for key, _ in ready:
+                name = key.data
+                if name in quiet:
+                    continue
+                chunks = self._sources[name].read_available()
+                if chunks:
+                    self._inbox[name].extend(chunks)
+                else:
+                    quiet.add(name)
+            if quiet and len(quiet) == len(ready):
+                self._drop_quiet(quiet)
+
+    def _drop_quiet(self, quiet: set[str]) -> None:
+        for name in quiet:
+            fd = self._registered.pop(name, (-1, 0))[0]
+            if fd >= 0:
+                self._selector.unregister(fd)
+
+    def close(self) -> None:
+        self._selector.close()
+
+
+# --- timing statistics ---------------------------------------------------------------------------
+
+
+def percentile(sorted_values: list[int], p: float) -> int:
+    """Nearest-rank percentile ``p`` (0..100] of a sorted, non-empty list."""
+    return sorted_values[max(0, math.ceil(p / 100.0 * len(sorted_values)) - 1)]
+
+
+class TimingWindow:
+    """One second of loop timing: lateness (start − deadline) and compute time (the step's
+    duration) per tick, ns, plus late ticks and skipped slots; ``summary()`` gives the
+    ``loop_timing`` event (µs) and starts the next window."""
+
+    def __init__(self, ticks_per_window: int) -> None:
+        self.ticks_per_window = ticks_per_window
+        self._late: list[int] = []
+        self._compute: list[int] = []
+        self._late_ticks = 0
+        self._skipped = 0
+
+    def add(self, late_ns: int, compute_ns: int, skipped: int) -> bool:
+        """Book one tick; True when the window is full."""
+        self._late.append(late_ns)
+        self._compute.append(compute_ns)
+        if skipped:
+            self._late_ticks += 1
+            self._skipped += skipped
+        return len(self._late) >= self.ticks_per_window
+
+    def summary(self, tick: int) -> dict[str, Any]:
+        late, compute = sorted(self._late), sorted(self._compute)
+        event = {
+            "event": "loop_timing",
+            "tick": tick,
+            "ticks": len(late),
+            "late_p50_us": percentile(late, 50) / 1e3,
+            "late_p99_us": percentile(late, 99) / 1e3,
+            "late_max_us": late[-1] / 1e3,
+            "compute_p50_us": percentile(compute, 50) / 1e3,
+            "compute_p99_us": percentile(compute, 99) / 1e3,
+            "late_ticks": self._late_ticks,
+            "skipped_slots": self._skipped,
+        }
+        if self._late_ticks:
+            event["level"] = "warning"
+        self._late.clear()
+        self._compute.clear()
+        self._late_ticks = self._skipped = 0
+        return event
+
+
+# --- the shell -----------------------------------------------------------------------------------
+
+
+class Shell:
+    """Ticks ``core`` over ``links``. ``rx_type`` builds the core's ``Rx``; ``scheduler``
+    defaults to absolute deadlines at ``rate_hz`` on ``clock`` waiting on the transports;
+    ``recorder`` (a ``RecordingWriter``), ``signer`` and ``notifier`` are optional."""
+
+    def __init__(
+        self,
+        core: Any,
+        rx_type: Callable[..., Any],
+        links: Links,
+        *,
+        log: Any,
+        rate_hz: float = 25.0,
+        clock: MonotonicNs = time.monotonic_ns,
+        scheduler: Scheduler | None = None,
+        notifier: SdNotifier | None = None,
+        recorder: RecordingWriter | None = None,
+        signer: FrameSigner | None = None,
+    ) -> None:
+        self._core = core
+        self._rx_type = rx_type
+        self.links = links
+        self._log = log
+        self._clock = clock
+        self._inbox: dict[str, list[bytes]] = {name: [] for name in RX_SOURCES}
+        period_ns = round(NS_PER_S / rate_hz)
+        self._waiter: ReadinessWait | None = None
+        if scheduler is None:
+            self._waiter = ReadinessWait(links.sources(), self._inbox, clock)
+            scheduler = Scheduler(period_ns, clock, self._waiter)
+        self.scheduler = scheduler
+        self._notifier = notifier or SdNotifier(environ={})
+        self._recorder = recorder
+        self._signer = signer
+        self._timing = TimingWindow(max(1, round(rate_hz)))
+        self._seq: dict[int, int] = {}
+        self._links_up = {link.status.name: link.status.up for link in links.all()}
+        self._status_text = ""
+        self.signal: str | None = None
+        self.ticks = 0
+        self.unsent = 0
+        self.ready = False
+
+    def request_stop(self) -> None:
+        """SIGTERM / SIGINT: from the next tick on, ``Rx.signal = "term"``."""
+        self.signal = "term"
+
+    def run(self) -> int:
+        """Tick until the core reports done; then STOPPING=1, flush the recorder, exit 0."""
+        self.scheduler.start()
+        while not self.step():
+            pass
+        self._notifier.stopping(f"stopped at tick {self.ticks}")
+        return EXIT_OK
+
+    def step(self) -> bool:
+        """One tick: wait, gather, step, send, record, log, notify; True when the core is done."""
+        slot = self.scheduler.next_slot()
+        rx = self._gather(slot)
+        started = self._clock()
+        tx, events = self._core.step(slot.tick, slot.start_ns, rx)
+        compute_ns = self._clock() - started
+        self._send(tx)
+        if self._recorder is not None:
+            self._record(slot, rx, tx, events, compute_ns)
+        for event in events:
+            log_event(self._log, event)
+        self._watch_links(slot.tick)
+        self.ticks += 1
+        self._notify(slot)
+        if self._timing.add(slot.late_ns, compute_ns, slot.skipped):
+            log_event(self._log, self._timing.summary(slot.tick))
+            self._collect_garbage_in_slack(slot.tick)
+        return bool(tx.done)
+
+    def close(self) -> None:
+        if self._recorder is not None:
+            if not self._recorder.close(timeout=1.0):
+                self._log.error("recorder_close_timeout", timeout_s=1.0)
+            stats = self._recorder.stats
+            self._log.info(
+                "recording_closed",
+                path=str(self._recorder.path),
+                frames_written=stats.frames_written,
+                frames_dropped=stats.frames_dropped,
+                write_errors=stats.write_errors,
+            )
+        if self._waiter is not None:
+            self._waiter.close()
+        self.links.close()
+        self._notifier.close()
+
+    # --- tick stages -----------------------------------------------------------------------
+
+    def _gather(self, slot: Slot) -> Any:
+        for name, link in self.links.sources().items():
+            self._inbox[name].extend(link.read_available())
+        if self.links.can is not None:
+            self.links.can.read_available()  # no CAN input in Rx yet: drained and counted
+        chunks = {}
+        for name in RX_SOURCES:
+            chunks[name], self._inbox[name] = self._inbox[name], []
+        return self._rx_type(**chunks, late=slot.late, signal=self.signal)
+
+    def _send(self, tx: Any) -> None:
+        autopilot = self.links.autopilot
+        for frame in tx.autopilot:
+            out = frame if self._signer is None else self._signer.sign(frame)
+            if autopilot is None or out is None:
+                self.unsent += 1
+            else:
+                autopilot.write(out)
+        for can_id, data in tx.can:
+            if self.links.can is None:
+                self.unsent += 1
+            else:
+                self.links.can.write(can_id, data)
+        for link, items in ((self.links.dvl, tx.dvl), (self.links.ctl, tx.ctl)):
+            for item in items:
+                if link is None:
+                    self.unsent += 1
+                else:
+                    link.write(item)
+
+    def _put(self, slot: Slot, channel: int, payload: Any) -> None:
+        seq = self._seq.get(channel, 0)
+        self._seq[channel] = seq + 1
+        assert self._recorder is not None
+        self._recorder.put(encode_frame(slot.start_ns, slot.tick, channel, seq, payload))
+
+    def _record(self, slot: Slot, rx: Any, tx: Any, events: list, compute_ns: int) -> None:
+        """Everything the tick saw and did, stamped with its ``now_ns`` (docs/recording.md)."""
+        self._put(slot, Channel.TICK, {"late": slot.late, "signal": self.signal})
+        for name in RX_SOURCES:
+            for chunk in getattr(rx, name):
+                self._put(slot, _RX_CHANNEL[name], chunk)
+        for frame in tx.autopilot:
+            self._put(slot, Channel.TX_AUTOPILOT, frame)
+        for can_id, data in tx.can:
+            self._put(slot, Channel.TX_CAN, can_payload(can_id, data))
+        for command in tx.dvl:
+            self._put(slot, Channel.TX_DVL, command)
+        for reply in tx.ctl:
+            self._put(slot, Channel.TX_CTL, reply)
+        summary = getattr(self._core, "summary", None)
+        if isinstance(summary, Mapping):
+            for name, channel in _SUMMARY_CHANNEL.items():
+                if name in summary:
+                    self._put(slot, channel, summary[name])
+        for event in events:
+            self._put(slot, Channel.EVENT, event)
+        self._put(slot, Channel.TIMING, {"late_ns": slot.late_ns, "compute_ns": compute_ns})
+        self._recorder.end_tick(slot.tick, slot.start_ns)
+
+    def _watch_links(self, tick: int) -> None:
+        for link in self.links.all():
+            status = link.status
+            if self._links_up.get(status.name) != status.up:
+                self._links_up[status.name] = status.up
+                log_event(
+                    self._log,
+                    {
+                        "event": "link_up" if status.up else "link_down",
+                        "level": "info" if status.up else "warning",
+                        "tick": tick,
+                        "link": status.name,
+                        "connects": status.connects,
+                        "last_error": status.last_error,
+                    },
+                )
+
+    def status_text(self) -> str:
+        """The one-line health summary for ``systemctl status``."""
+        parts = [f"tick {self.ticks}"]
+        parts += [
+            f"{link.status.name} {'up' if link.status.up else 'down'}" for link in self.links.all()
+        ]
+        parts.append(f"late {self.scheduler.late_ticks} (skipped {self.scheduler.skipped_slots})")
+        state = getattr(self._core, "status_text", None)
+        if isinstance(state, str) and state:
+            parts.append(state)
+        return "; ".join(parts)
+
+    def _notify(self, slot: Slot) -> None:
+        """READY=1 after the first tick; WATCHDOG=1 whenever due (the loop is alive: never
+        gated on sensor health); STATUS= at most once a second, when it changed."""
+        if not self.ready:
+            self.ready = True
+            self._status_text = self.status_text()
+            self._notifier.ready(self._status_text)
+            log_event(self._log, {"event": "ready", "tick": slot.tick, "status": self._status_text})
+        self._notifier.watchdog(slot.start_ns)
+        if self.ticks % self._timing.ticks_per_window == 0:
+            text = self.status_text()
+            if text != self._status_text:
+                self._status_text = text
+                self._notifier.status(text)
+
+    def _collect_garbage_in_slack(self, tick: int) -> None:
+        """The collector is frozen and off (``realtime.freeze_heap``): collect generation 0
+        once a second, right after the output, when the tick has slack."""
+        if self.scheduler.deadline_ns(tick + 1) - self._clock() > GC_SLACK_NS:
+            gc.collect(0)
+
+
+# --- the daemon ----------------------------------------------------------------------------------
+
+
+class SetupError(Exception):
+    """A start-up failure with its exit code and the event name it is logged under."""
+
+    def __init__(self, exit_code: int, event: str, message: str) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+        self.event = event
+
+
+def _load(
+    config_path: str | os.PathLike[str],
+    state_dir: str | os.PathLike[str] | None,
+    environ: Mapping[str, str],
+) -> tuple[Any, Any, Any, LinkPlan, FrameSigner | None]:
+    """Config, Core, Rx type, link plan, signer; ``SetupError`` (exit 2) on anything bad."""
+    from kpiod.config import ConfigError, load_config, model_path
+    from kpiod.core import Core, Rx
+
+    try:
+        config = load_config(config_path)
+    except ConfigError as error:
+        raise SetupError(EXIT_BAD_INPUT, "bad_config", str(error)) from None
+    try:
+        plan = plan_links(config, state_dir, environ)
+    except ValueError as error:
+        raise SetupError(EXIT_BAD_INPUT, "bad_config", f"{config_path}: {error}") from None
+    signer = None
+    if config.autopilot.signing_key_file:
+        try:
+            signer = FrameSigner(load_signing_key(config.autopilot.signing_key_file))
+        except SigningKeyError as error:
+            raise SetupError(EXIT_BAD_INPUT, "bad_signing_key", str(error)) from None
+    model = model_path(config)
+    try:
+        core = Core(config, model)
+    except (ValueError, OSError, KeyError) as error:
+        raise SetupError(
+            EXIT_BAD_INPUT, "bad_model", f"{model}: {type(error).__name__}: {error}"
+        ) from None
+    return config, core, Rx, plan, signer
+
+
+def _open_recorder(config: Any, state_dir: str | os.PathLike[str] | None) -> RecordingWriter:
+    """The recording of this run (config text and model bytes in its header); a relative
+    ``record.directory`` is under ``state_dir``."""
+    from kpiod.config import config_text_and_hash, model_path
+    from kpiod.record.format import RecordingHeader
+    from kpiod.record.writer import clock_anchor
+
+    directory = Path(config.record.directory)
+    if not directory.is_absolute() and state_dir is not None:
+        directory = Path(state_dir) / directory
+    directory.mkdir(parents=True, exist_ok=True)
+    wall_ns, mono_ns = clock_anchor()
+    header = RecordingHeader(
+        wall_ns=wall_ns,
+        mono_ns=mono_ns,
+        config_text=config_text_and_hash(config)[0],
+        model_bytes=model_path(config).read_bytes(),
+        host=socket.gethostname(),
+        extra={"argv": list(sys.argv)},
+    )
+    return RecordingWriter(directory, header, rotate_bytes=int(config.record.rotate_mb * 1e6))
+
+
+def run(
+    config_path: str | os.PathLike[str],
+    state_dir: str | os.PathLike[str] | None = None,
+    *,
+    rt_priority: int = 50,
+    cpus: set[int] | None = None,
+    lock_memory: bool = True,
+    log_level: str = "info",
+    stream: TextIO | None = None,
+    environ: Mapping[str, str] = os.environ,
+) -> int:
+    """The daemon: load config, model and key (exit 2), open links and recorder (exit 3), set
+    up real time, tick until stopped (0) or faulted (4). Returns the exit code."""
+    log = make_logger(stream, log_level)
+    try:
+        config, core, rx_type, plan, signer = _load(config_path, state_dir, environ)
+    except SetupError as error:
+        log.error(error.event, error=str(error), config=str(config_path))
+        return error.exit_code
+    try:
+        links = plan.open()
+    except OSError as error:
+        log.error("link_setup_failed", error=str(error))
+        return EXIT_SETUP_FAILURE
+    recorder = None
+    if config.record.enabled:
+        try:
+            recorder = _open_recorder(config, state_dir)
+        except OSError as error:
+            links.close()
+            log.error("recorder_setup_failed", error=str(error), directory=config.record.directory)
+            return EXIT_SETUP_FAILURE
+    log.info(
+        "started",
+        config=str(config_path),
+        dvl=f"{plan.dvl.kind}:{plan.dvl.address}:{plan.dvl.number}",
+        autopilot=config.autopilot.endpoint,
+        ctl=str(plan.ctl_path),
+        recording=None if recorder is None else str(recorder.path),
+        signing=signer is not None,
+    )
+    shell = Shell(
+        core,
+        rx_type,
+        links,
+        log=log,
+        rate_hz=config.loop.rate_hz,
+        notifier=SdNotifier(environ),
+        recorder=recorder,
+        signer=signer,
+    )
+    return run_shell(shell, log, rt_priority=rt_priority, cpus=cpus, lock_memory=lock_memory)
+
+
+def run_shell(
+    shell: Shell,
+    log: Any,
+    *,
+    rt_priority: int,
+    cpus: set[int] | None,
+    lock_memory: bool,
+) -> int:
+    """Real-time set-up, signal handlers, the frozen heap, then ``shell.run()``; an exception
+    escaping a tick is an internal fault (exit 4), logged with its traceback."""
+    log_event(log, configure_realtime(rt_priority, cpus, lock_memory))
+    previous = {
+        signum: signal.signal(signum, lambda *_: shell.request_stop())
+        for signum in (signal.SIGTERM, signal.SIGINT)
+    }
+    freeze_heap()
+    try:
+        code = shell.run()
+    except Exception as error:
+        log.critical(
+            "internal_fault",
+            tick=shell.ticks,
+            error=f"{type(error).__name__}: {error}",
+            traceback=traceback.format_exc(),
+        )
+        code = EXIT_INTERNAL_FAULT
+    finally:
+        thaw_heap()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        shell.close()
+    log.info("exit", code=code, ticks=shell.ticks, host=socket.gethostname())
+    sys.stdout.flush()
+    return code

@@ -1,0 +1,150 @@
+"""ControlSocket on a real UNIX socket: several clients, line framing across reads, replies
+routed first-in first-out to the client that asked, garbage passed through as lines, an
+overlong line drops only its client, stale and live socket files, the socket's mode, and
+the choice of directory."""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import stat
+from pathlib import Path
+
+import pytest
+
+from kpiod.io.control_socket import ControlSocket, control_socket_path
+
+
+def wait_readable(fd: int) -> None:
+    assert select.select([fd], [], [], 2.0)[0], "nothing within 2 s"
+
+
+def client(path) -> socket.socket:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.settimeout(2.0)
+    sock.connect(str(path))
+    return sock
+
+
+def read_until(ctl: ControlSocket, count: int) -> list[bytes]:
+    lines: list[bytes] = []
+    for _ in range(50):
+        if len(lines) >= count:
+            break
+        wait_readable(ctl.fileno())
+        lines += ctl.read_available()
+    return lines
+
+
+@pytest.fixture
+def ctl(tmp_path):
+    server = ControlSocket(tmp_path / "run" / "ctl.sock")
+    yield server
+    server.close()
+
+
+def test_socket_is_mode_0660_in_a_created_directory(ctl, tmp_path):
+    mode = os.lstat(ctl.path).st_mode
+    assert stat.S_ISSOCK(mode) and stat.S_IMODE(mode) == 0o660
+    assert ctl.path.parent == tmp_path / "run"
+
+
+def test_lines_from_two_clients_and_replies_routed_back_in_order(ctl):
+    a, b = client(ctl.path), client(ctl.path)
+    a.sendall(b'{"cmd": "sta')  # a line split across two reads
+    b.sendall(b'{"cmd": "engage"}\n')
+    assert read_until(ctl, 1) == [b'{"cmd": "engage"}']
+    a.sendall(b'tus"}\r\n{"cmd": "origin"}\n')
+    assert read_until(ctl, 2) == [b'{"cmd": "status"}', b'{"cmd": "origin"}']
+    assert ctl.clients == 2
+    ctl.write(b'{"ok": true, "for": "engage"}')
+    ctl.write(b'{"ok": true, "for": "status"}\n')
+    ctl.write(b'{"ok": true, "for": "origin"}')
+    assert b.recv(1000) == b'{"ok": true, "for": "engage"}\n'
+    received = b""
+    while received.count(b"\n") < 2:
+        received += a.recv(1000)
+    assert received == b'{"ok": true, "for": "status"}\n{"ok": true, "for": "origin"}\n'
+    a.close()
+    b.close()
+
+
+def test_garbage_is_passed_through_and_an_unrequested_reply_is_counted(ctl):
+    a = client(ctl.path)
+    a.sendall(b"\xff\xfe not json at all\n\n   \n")
+    assert read_until(ctl, 1) == [b"\xff\xfe not json at all"]  # blank lines are skipped
+    ctl.write(b"answer")
+    ctl.write(b"nobody asked")
+    assert ctl.replies_unrouted == 1
+    assert a.recv(100) == b"answer\n"
+    a.close()
+
+
+def test_an_overlong_line_drops_only_that_client(tmp_path):
+    server = ControlSocket(tmp_path / "ctl.sock", max_line_bytes=64)
+    flooder, polite = client(server.path), client(server.path)
+    flooder.sendall(b"x" * 200)
+    polite.sendall(b'{"cmd": "status"}\n')
+    lines = read_until(server, 1)
+    assert lines == [b'{"cmd": "status"}']
+    assert server.clients == 1 and server.status.read_errors == 1
+    assert flooder.recv(10) == b""  # closed by the daemon
+    server.close()
+
+
+def test_a_reply_for_a_client_that_left_is_dropped(ctl):
+    a = client(ctl.path)
+    a.sendall(b"status\n")
+    assert read_until(ctl, 1) == [b"status"]
+    a.close()
+    wait_readable(ctl.fileno())
+    ctl.read_available()
+    assert ctl.clients == 0
+    ctl.write(b"too late")
+    assert ctl.status.bytes_dropped == len(b"too late")
+
+
+def test_clients_beyond_the_limit_are_refused(tmp_path):
+    server = ControlSocket(tmp_path / "ctl.sock", max_clients=1)
+    first, second = client(server.path), client(server.path)
+    for _ in range(10):
+        if server.clients_refused:
+            break
+        wait_readable(server.fileno())
+        server.read_available()
+    assert server.clients == 1 and server.clients_refused == 1
+    assert second.recv(10) == b""
+    first.close()
+    second.close()
+    server.close()
+
+
+def test_a_stale_socket_is_replaced_and_a_live_one_refused(tmp_path):
+    path = tmp_path / "ctl.sock"
+    stale = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    stale.bind(str(path))
+    stale.close()  # the file stays, nobody listens: a crashed daemon's socket
+    server = ControlSocket(path)
+    with pytest.raises(OSError, match="another kpiod is already listening"):
+        ControlSocket(path)
+    server.close()
+    assert not path.exists()
+    path.write_text("not a socket")
+    with pytest.raises(OSError, match="is not a socket"):
+        ControlSocket(path)
+
+
+def test_the_socket_directory_falls_back_outside_systemd(tmp_path):
+    default = "/nonexistent-kpiod-run/ctl.sock"
+    runtime = {"XDG_RUNTIME_DIR": str(tmp_path / "xdg")}
+    assert control_socket_path(default, default, None, runtime) == tmp_path / "xdg/kpiod/ctl.sock"
+    assert control_socket_path(default, default, tmp_path / "state", {}) == (
+        tmp_path / "state/ctl.sock"
+    )
+    writable = str(tmp_path / "ctl.sock")
+    assert control_socket_path(writable, writable, None, {}) == tmp_path / "ctl.sock"
+    explicit = control_socket_path("/srv/kpiod/ctl.sock", default, tmp_path, runtime)
+    assert explicit == Path("/srv/kpiod/ctl.sock")  # a configured path is used as given
+    with pytest.raises(ValueError, match="no directory for the control socket"):
+        control_socket_path(default, default, None, {})
