@@ -1,0 +1,792 @@
+"""The daemon's pure tick (docs/architecture.md, "The daemon's pure core"):
+
+    core = Core(config, model_file)          # builds everything; allocates all arrays
+    tx, events = core.step(tick, now_ns, rx) # pure: no I/O, no clock, no logging
+
+One tick: decode the bytes received (A50 JSON or serial; MAVLink from the autopilot and the
+topside link; control-socket JSON lines) → sensor board / estimator y[k] → safety (watchdogs,
+failsafe state) → set-point → controller (its predictors run while disengaged, fed the command
+the autopilot reports applied) → command limits → actuator (force → sticks) → injected delay
+(optional) → output encoding (RC_CHANNELS_OVERRIDE of ch1–6 every tick while commanding, or
+MANUAL_CONTROL) → telemetry (HEARTBEAT 1 Hz, SET_MESSAGE_INTERVAL at start and re-asserted,
+NAMED_VALUE_FLOAT ~2 Hz, STATUSTEXT on transitions).
+
+Trust: telemetry is taken only from the autopilot's (system, component 1); engage/disengage
+(COMMAND_LONG MAV_CMD_USER_1 / MAV_CMD_USER_2 to the daemon's ids, answered with COMMAND_ACK)
+and live set-points (SET_POSITION_TARGET_LOCAL_NED, LOCAL_NED frame) only from the ground
+station; MANUAL_CONTROL or RC_CHANNELS_OVERRIDE to the autopilot from anyone else is a competing
+pilot; everything else is a stranger, ignored and counted.
+
+Control socket: each `rx.ctl` item is one JSON object (a line) and gets exactly one reply line
+on `tx.ctl`, in order (the request's "id", if any, is echoed). Commands: status, engage,
+disengage, hold, set-origin, goto {x, y, z, yaw} (mission frame: m, rad), mission {text?: a
+mission file's TOML content; without it the configured mission}.
+
+Start: neutral on ch1–6 for `neutral_ticks`, then release (0) for `release_ticks`, before any
+other frame; engaging is refused until then. Shutdown (`rx.signal == "term"`): disengage, the
+same neutral-then-release sequence, then `tx.done = True`. The same sequence follows every
+disengage. Failsafe commands (SURFACE thrust, neutral) bypass the injected delay; the predictors
+are reset when the bypass starts or ends.
+
+The core never reads a clock: every period is counted in ticks (`now_ns` is not used for
+logic, so a replay with the same ticks and bytes reproduces tx byte for byte). A tick number
+that jumps (the shell skipped slots) advances the predictors over the missed ticks with the
+command that was held.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kpiod.config import Config, ConfigError, cascade_gains, parse_mission, ticks
+from kpiod.control.actuator import RcActuator, pwm_from_stick, stick_from_pwm
+from kpiod.control.controller import ControllerBuildError, build_controller
+from kpiod.estimator import NAMES, PSI, Estimator, X, Y, Z
+from kpiod.protocol.a50_json import A50JsonDecoder
+from kpiod.protocol.a50_serial import A50SerialDecoder
+from kpiod.protocol.dvl_records import DvlPosition, DvlVelocity
+from kpiod.protocol.mavlink import (
+    MavlinkCodec,
+    SubMode,
+    heartbeat_armed,
+    is_autopilot_heartbeat,
+    mavlink2,
+    override_motion_channels,
+    release_motion_channels,
+)
+from kpiod.safety import (
+    ENGAGED,
+    STATE_CODE,
+    CommandLimiter,
+    Conditions,
+    Safety,
+    State,
+    Watchdog,
+    finite,
+)
+from kpiod.setpoint import SetpointSource
+
+NEUTRAL_PWM = [1500] * 6
+SURGE, SWAY, HEAVE, YAW = 0, 1, 2, 3
+_DEPTH_MESSAGE = {"scaled_pressure2": ("SCALED_PRESSURE2", 137),
+                  "scaled_pressure": ("SCALED_PRESSURE", 29),
+                  "scaled_pressure3": ("SCALED_PRESSURE3", 143)}
+_MODE = {"stabilize": SubMode.STABILIZE, "manual": SubMode.MANUAL}
+_ATTITUDE_ID = mavlink2.MAVLINK_MSG_ID_ATTITUDE
+_RC_CHANNELS_ID = mavlink2.MAVLINK_MSG_ID_RC_CHANNELS
+_POSITION_IGNORE = (mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE
+                    | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                    | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+_LEAK = mavlink2.MAV_SYS_STATUS_SENSOR_LEAK
+_STRANGER_EVENTS_MAX = 32
+_CTL_COMMANDS = ("status", "engage", "disengage", "hold", "set-origin", "goto", "mission")
+
+SUMMARY_FIELDS = (
+    "tick", "state", "engaged", "armed", "late",
+    *(f"y_{n}" for n in NAMES), *(f"valid_{n}" for n in NAMES), *(f"pred_{n}" for n in NAMES),
+    "ref_x", "ref_y", "ref_z", "ref_psi",
+    "u_req_x", "u_req_y", "u_req_z", "u_req_n",
+    "u_applied_x", "u_applied_y", "u_applied_z", "u_applied_n",
+    "stick_surge", "stick_sway", "stick_heave", "stick_yaw",
+)
+"""Keys of `Core.summary` (every value a float): state code (safety.STATE_CODE), flags 0/1,
+y / validity / prediction ŷ[k+τ] (m, rad, m/s, rad/s), reference, command requested and applied
+(N, N·m), sticks sent this tick ([−1, 1]; after the injected delay)."""
+
+
+class CoreBuildError(ValueError):
+    """The configuration and model cannot make a Core (the message says why)."""
+
+
+@dataclass(slots=True)
+class Rx:
+    """Bytes received since the previous tick, per source, in arrival order."""
+
+    dvl: list[bytes] = field(default_factory=list)
+    autopilot: list[bytes] = field(default_factory=list)
+    topside: list[bytes] = field(default_factory=list)
+    ctl: list[bytes] = field(default_factory=list)
+    late: bool = False
+    signal: str | None = None
+
+
+@dataclass(slots=True)
+class Tx:
+    """Bytes to send this tick."""
+
+    autopilot: list[bytes] = field(default_factory=list)
+    can: list[tuple[int, bytes]] = field(default_factory=list)
+    dvl: list[bytes] = field(default_factory=list)
+    ctl: list[bytes] = field(default_factory=list)
+    done: bool = False
+
+
+class Overrides:
+    """What ch1–6 carry each tick: the command, neutral (1500), release (0), or nothing.
+
+    Every stop (start-up, disengage, failsafe release, shutdown) goes neutral for
+    `neutral_ticks`, then release for `release_ticks`, then silent: a release alone could leave
+    an expired override's last value in force on a vehicle without an RC receiver."""
+
+    COMMAND, NEUTRAL, RELEASE, SILENT = "command", "neutral", "release", "silent"
+
+    def __init__(self, neutral_ticks: int, release_ticks: int) -> None:
+        self.neutral_ticks, self.release_ticks = neutral_ticks, release_ticks
+        self.phase, self._left = self.NEUTRAL, neutral_ticks
+
+    def command(self) -> None:
+        self.phase = self.COMMAND
+
+    def stop(self) -> None:
+        if self.phase == self.COMMAND:
+            self.restart()
+
+    def restart(self) -> None:
+        self.phase, self._left = self.NEUTRAL, self.neutral_ticks
+
+    def next(self) -> str:
+        """This tick's phase; advances the sequence."""
+        phase = self.phase
+        if phase == self.NEUTRAL:
+            self._left -= 1
+            if self._left <= 0:
+                self.phase, self._left = self.RELEASE, self.release_ticks
+        elif phase == self.RELEASE:
+            self._left -= 1
+            if self._left <= 0:
+                self.phase = self.SILENT
+        return phase
+
+
+class Core:
+    """Builds every stage from the configuration and a loaded model file (`ModelFile`, or None
+    for the `pid` controller); see the module docstring."""
+
+    def __init__(self, config: Config, model_file) -> None:
+        self.config = config
+        ap, s, rate = config.autopilot, config.safety, config.loop.rate_hz
+        self.dt = 1.0 / rate
+        if ap.output == "can":
+            raise CoreBuildError("autopilot.output = 'can' is not available in this build: it "
+                                 "needs kpiod.protocol.dronecan (esc.RawCommand frames) and a "
+                                 "thruster-force actuator; use 'rc_override'")
+        self._check_model(model_file)
+        try:
+            self.controller = build_controller(
+                config.controller.kind, model_file, cascade_gains(config),
+                config.controller.assumed_delay_s, n=config.controller.n_predictors or None,
+                dt_s=self.dt,
+                max_link_time_constant_s=config.controller.max_link_time_constant_s)
+        except (ControllerBuildError, ValueError, KeyError) as err:
+            raise CoreBuildError(f"controller {config.controller.kind!r}: {err}") from err
+        self.notes = list(self.controller.notes)
+        self.actuator = RcActuator(ap.mode)
+        self.estimator = Estimator(config)
+        self.safety = Safety(config)
+        self.limiter = CommandLimiter(config)
+        self.setpoint = SetpointSource(s, rate, config.mission)
+        self.codec = MavlinkCodec(ap.source_system, ap.source_component)
+        self._topside_parser = MavlinkCodec(ap.source_system, ap.source_component)
+        self.dvl_decoder = (A50JsonDecoder() if config.dvl.transport == "tcp"
+                            else A50SerialDecoder())
+        self.overrides = Overrides(s.neutral_ticks, s.release_ticks)
+
+        self._own = (ap.source_system, ap.source_component)
+        self._autopilot = (ap.target_system, ap.target_component)
+        self._mode = _MODE[ap.mode]
+        self._depth_type, depth_id = _DEPTH_MESSAGE[ap.depth_source]
+        self._stream_ids = (_ATTITUDE_ID, depth_id, _RC_CHANNELS_ID)
+        self._interval_us = int(round(1e6 / ap.stream_rate_hz))
+        self._heartbeat_period = max(1, int(round(rate)))
+        self._status_period = max(1, int(round(rate / 2.0)))
+        self._interval_period = ticks(ap.interval_reassert_s, rate)
+        self._next_heartbeat = self._next_status = self._next_interval = 0
+        self._autopilot_hb = Watchdog(ticks(ap.heartbeat_watchdog_s, rate))
+        self._topside_hb = Watchdog(ticks(config.topside.heartbeat_watchdog_s, rate))
+        self._competing = Watchdog(ticks(s.competing_pilot_s, rate))
+        self._rc = Watchdog(ticks(ap.attitude_watchdog_s, rate))
+        self._battery_low_ticks = ticks(s.battery_low_s, rate)
+        self._battery_below = 0
+        self.battery_v = math.nan
+        self.armed = False
+        self.custom_mode: int | None = None
+        self.leak = False
+        self.counters = {"strangers": 0, "competing_pilot": 0, "ctl_errors": 0,
+                         "commands": 0, "setpoints": 0}
+        self._strangers_seen: set[tuple[int, int]] = set()
+        self._requests: list[tuple[str, object]] = []  # (engage|disengage, reply target)
+
+        # per-tick arrays
+        self.u_req = np.zeros(4)
+        self.u_cmd = np.zeros(4)
+        self.u_applied = np.zeros(4)
+        self.sticks = np.zeros(4)
+        self.sticks_out = np.zeros(4)
+        self.saturated = np.zeros(4, dtype=bool)
+        self._no_saturation = np.zeros(4, dtype=bool)
+        self._rc_sticks = np.zeros(4)
+        self._rc_force = np.zeros(4)
+        self._nothing_valid = np.zeros(8, dtype=bool)
+        self._surface = np.array([0.0, 0.0, -s.surface_thrust_n, 0.0])
+        self._delay = ticks(config.delay.delay_s, rate)
+        self._ring = np.zeros((max(self._delay, 1), 4))
+        self._ring_i = 0
+        self._delayed = False
+        self._predictor_reset_tick: int | None = None
+        self._last_tick: int | None = None
+        self._started = False
+        self._stopping = False
+        self._done = False
+        self._tick = 0
+        self.summary: dict[str, float] = dict.fromkeys(SUMMARY_FIELDS, 0.0)
+
+    def _check_model(self, model_file) -> None:
+        if model_file is None:
+            return
+        model = model_file.model
+        if abs(model.dt_s - self.dt) > 1e-9:
+            raise CoreBuildError(f"the model's Δt = {model.dt_s} s differs from the loop's "
+                                 f"{self.dt} s (loop.rate_hz = {self.config.loop.rate_hz})")
+        source = model.metadata.get("training_source")
+        if source == "sim" and not self.config.controller.allow_sim_model:
+            raise CoreBuildError("the model was fitted on simulated data (training_source = "
+                                 "'sim'); refit on the vehicle, or set "
+                                 "controller.allow_sim_model = true for a simulator")
+
+    # --- the tick -------------------------------------------------------------------------------
+    def step(self, tick: int, now_ns: int, rx: Rx) -> tuple[Tx, list[dict]]:
+        tx, events = Tx(), []
+        if self._done:
+            tx.done = True
+            return tx, events
+        self._tick = tick
+        missed = 0 if self._last_tick is None else tick - self._last_tick - 1
+        self._last_tick = tick
+        if rx.signal == "term" and not self._stopping:
+            self._stopping = True
+            events.append({"event": "shutdown", "tick": tick})
+            self._disengage(tick, "shutdown", events)
+            self.overrides.restart()
+        for data in rx.dvl:
+            self._dvl(tick, data, events)
+        for data in rx.autopilot:
+            for msg in self.codec.parse(data):
+                self._mavlink(tick, msg, tx, events)
+        for data in rx.topside:
+            for msg in self._topside_parser.parse(data):
+                self._mavlink(tick, msg, tx, events)
+        est = self.estimator
+        est.update(tick)
+        if self._predictor_reset_tick is None and est.all_valid:
+            self._reset_predictors(tick)
+        if missed > 0:
+            self._advance_missed(missed)
+
+        conditions = self._conditions(tick, rx.late)
+        transition = self.safety.update(tick, conditions, events)
+        if transition is not None and transition["to"] == State.HOLD.value:
+            self.setpoint.hold(self.estimator.y[0:4])
+        for request, reply in self._requests:
+            self._command_request(tick, request, reply, tx, events)
+        self._requests.clear()
+        for line in rx.ctl:
+            tx.ctl.append(self._ctl(tick, line, tx, events))
+
+        self._control(tick, events)
+        self._output(tick, tx, events)
+        if self._stopping and self.overrides.phase == Overrides.SILENT:
+            self._done = tx.done = True
+            events.append({"event": "done", "tick": tick})
+        self._summarise(tick, rx.late)
+        return tx, events
+
+    # --- inputs ---------------------------------------------------------------------------------
+    def _dvl(self, tick: int, data: bytes, events: list) -> None:
+        for record in self.dvl_decoder.feed(data):
+            if isinstance(record, DvlVelocity):
+                self.estimator.dvl_velocity(tick, record)
+            elif isinstance(record, DvlPosition):
+                self.estimator.dvl_position(tick, record)
+
+    def _mavlink(self, tick: int, msg, tx: Tx, events: list) -> None:
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        kind = msg.get_type()
+        if source == self._own:
+            return  # our own frames echoed by a router
+        if kind in ("MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
+            target = msg.target if kind == "MANUAL_CONTROL" else msg.target_system
+            if target == self._autopilot[0]:
+                self._competing_pilot(tick, source, kind, events)
+            return
+        if source == self._autopilot:
+            self._telemetry(tick, kind, msg, events)
+        elif self._is_topside(source):
+            self._topside(tick, kind, msg, source, events)
+        else:
+            self._stranger(tick, source, kind, events)
+
+    def _is_topside(self, source: tuple[int, int]) -> bool:
+        top = self.config.topside
+        if source[0] != top.system_id:
+            return False
+        return source[1] == top.component_id if top.component_id else source[1] != self._own[1]
+
+    def _telemetry(self, tick: int, kind: str, msg, events: list) -> None:
+        est = self.estimator
+        if kind == "HEARTBEAT":
+            if not is_autopilot_heartbeat(msg):
+                return
+            armed, mode = heartbeat_armed(msg), msg.custom_mode
+            if armed != self.armed or mode != self.custom_mode:
+                events.append({"event": "autopilot", "tick": tick, "armed": armed,
+                               "mode": _mode_name(mode)})
+            self.armed, self.custom_mode = armed, mode
+            self._autopilot_hb.feed(tick)
+        elif kind == "ATTITUDE":
+            est.attitude(tick, msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed,
+                         msg.yawspeed)
+        elif kind == self._depth_type:
+            event = est.pressure(tick, msg.press_abs)
+            if event is not None:
+                events.append(event)
+        elif kind == "RC_CHANNELS":
+            self._rc_channels(tick, msg)
+        elif kind == "SYS_STATUS":
+            if msg.voltage_battery != 65535:
+                self.battery_v = msg.voltage_battery / 1000.0
+            leak_sensor = (msg.onboard_control_sensors_present_extended
+                           & msg.onboard_control_sensors_enabled_extended & _LEAK)
+            if leak_sensor and not msg.onboard_control_sensors_health_extended & _LEAK:
+                self._leak(tick, "sys_status", events)
+        elif kind == "BATTERY_STATUS":
+            cells = [v for v in msg.voltages if v != 65535]
+            if cells:
+                self.battery_v = sum(cells) / 1000.0
+        elif kind == "STATUSTEXT":
+            text = bytes(msg.text, "latin-1") if isinstance(msg.text, str) else bytes(msg.text)
+            if b"leak" in text.lower():
+                self._leak(tick, "statustext", events)
+
+    def _leak(self, tick: int, source: str, events: list) -> None:
+        if not self.leak:
+            events.append({"event": "leak", "tick": tick, "source": source})
+        self.leak = True
+
+    def _rc_channels(self, tick: int, msg) -> None:
+        """What the autopilot applies on forward, lateral, throttle, yaw → sticks and force."""
+        pwm = (msg.chan5_raw, msg.chan6_raw, msg.chan3_raw, msg.chan4_raw)
+        if not all(900 <= p <= 2100 for p in pwm):
+            return
+        for i in range(4):
+            self._rc_sticks[i] = stick_from_pwm(pwm[i])
+        self.actuator.force_from_sticks(self._rc_sticks, self._rc_force)
+        self._rc.feed(tick)
+
+    def _topside(self, tick: int, kind: str, msg, source, events: list) -> None:
+        if kind == "HEARTBEAT":
+            if self._topside_hb.last is None:
+                events.append({"event": "topside", "tick": tick, "sysid": source[0],
+                               "compid": source[1]})
+            self._topside_hb.feed(tick)
+        elif kind == "COMMAND_LONG" and (msg.target_system, msg.target_component) == self._own:
+            if msg.command == mavlink2.MAV_CMD_USER_1:
+                self._requests.append(("engage", source))
+            elif msg.command == mavlink2.MAV_CMD_USER_2:
+                self._requests.append(("disengage", source))
+            else:
+                self._requests.append(("unsupported", (source, msg.command)))
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED" and msg.target_system == self._own[0] \
+                and msg.target_component in (0, self._own[1]):
+            self._live_setpoint(tick, msg, events)
+
+    def _live_setpoint(self, tick: int, msg, events: list) -> None:
+        self.counters["setpoints"] += 1
+        if msg.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED or msg.type_mask & _POSITION_IGNORE:
+            events.append({"event": "setpoint_refused", "tick": tick,
+                           "reason": "needs a LOCAL_NED position (frame 1, x/y/z not ignored)"})
+            return
+        yaw = self.setpoint.target[3] if msg.type_mask & \
+            mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE else msg.yaw
+        problem = self._goto(msg.x, msg.y, msg.z, yaw)
+        if problem:
+            events.append({"event": "setpoint_refused", "tick": tick, "reason": problem})
+
+    def _competing_pilot(self, tick: int, source, kind: str, events: list) -> None:
+        self.counters["competing_pilot"] += 1
+        if not self._competing.fresh(tick):
+            events.append({"event": "competing_pilot", "tick": tick, "sysid": source[0],
+                           "compid": source[1], "message": kind})
+        self._competing.feed(tick)
+
+    def _stranger(self, tick: int, source, kind: str, events: list) -> None:
+        self.counters["strangers"] += 1
+        if source not in self._strangers_seen and len(self._strangers_seen) < \
+                _STRANGER_EVENTS_MAX:
+            self._strangers_seen.add(source)
+            events.append({"event": "stranger", "tick": tick, "sysid": source[0],
+                           "compid": source[1], "message": kind})
+
+    # --- safety ---------------------------------------------------------------------------------
+    def _conditions(self, tick: int, late: bool) -> Conditions:
+        est, y, valid = self.estimator, self.estimator.y, self.estimator.valid
+        fresh = self._autopilot_hb.fresh(tick)
+        v = self.battery_v
+        below = self.config.safety.battery_min_v > 0.0 and v < self.config.safety.battery_min_v
+        self._battery_below = self._battery_below + 1 if below else 0
+        return Conditions(
+            armed=fresh and self.armed,
+            mode_ok=fresh and self.custom_mode == self._mode,
+            autopilot_fresh=fresh,
+            competing_pilot=self._competing.fresh(tick),
+            topside_lost=self._topside_hb.expired(tick),
+            leak=self.leak,
+            battery_low=self._battery_below >= max(self._battery_low_ticks, 1),
+            attitude_fresh=est.attitude_watch.fresh(tick),
+            depth_fresh=est.depth.fresh(tick),
+            dvl_age=est.dvl.age(tick),
+            depth_m=float(y[Z]) if valid[Z] else math.nan,
+            x_m=float(y[X]) if valid[X] and valid[Y] else math.nan,
+            y_m=float(y[Y]) if valid[X] and valid[Y] else math.nan,
+            late=late,
+        )
+
+    def _engage(self, tick: int, events: list) -> str | None:
+        """Engage unless something refuses it; returns the reason of a refusal."""
+        if self._stopping:
+            return "shutting down"
+        if not self._started:
+            return "starting"
+        if self._predictor_reset_tick is None:
+            return "settling (no complete measurement yet)"
+        if tick - self._predictor_reset_tick < self.controller.tau_ticks:
+            return "settling (predictor history not yet full)"
+        was = self.safety.state
+        reason = self.safety.request_engage(tick, events)
+        if reason is None and was not in ENGAGED:
+            self.setpoint.hold(self.estimator.y[0:4])
+            self.controller.engage(self.u_applied)
+        return reason
+
+    def _disengage(self, tick: int, reason: str, events: list) -> None:
+        self.safety.disengage(tick, reason, events)
+
+    def _command_request(self, tick: int, request: str, reply, tx: Tx, events: list) -> None:
+        self.counters["commands"] += 1
+        if request == "unsupported":
+            source, command = reply
+            tx.autopilot.append(self.codec.command_ack(command, mavlink2.MAV_RESULT_UNSUPPORTED,
+                                                       *source))
+            return
+        if request == "engage":
+            reason = self._engage(tick, events)
+            command = mavlink2.MAV_CMD_USER_1
+        else:
+            reason = None
+            self._disengage(tick, "operator", events)
+            command = mavlink2.MAV_CMD_USER_2
+        result = mavlink2.MAV_RESULT_ACCEPTED if reason is None else \
+            mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+        if reason is not None:
+            events.append({"event": "engage_refused", "tick": tick, "reason": reason,
+                           "source": "mavlink"})
+        tx.autopilot.append(self.codec.command_ack(command, result, *reply))
+
+    # --- the control socket ---------------------------------------------------------------------
+    def _ctl(self, tick: int, line: bytes, tx: Tx, events: list) -> bytes:
+        try:
+            request = json.loads(line)
+        except (ValueError, RecursionError) as err:
+            return self._ctl_reply(None, None, False, error=f"not JSON: {err}")
+        if not isinstance(request, dict) or not isinstance(request.get("cmd"), str):
+            return self._ctl_reply(None, None, False, error='expected {"cmd": "...", ...}')
+        cmd, rid = request["cmd"], request.get("id")
+        try:
+            extra = self._ctl_command(tick, cmd, request, events)
+        except CtlError as err:
+            events.append({"event": "ctl", "tick": tick, "cmd": cmd[:40], "ok": False,
+                           "error": str(err)})
+            return self._ctl_reply(cmd, rid, False, error=str(err))
+        events.append({"event": "ctl", "tick": tick, "cmd": cmd, "ok": True})
+        return self._ctl_reply(cmd, rid, True, **extra)
+
+    def _ctl_reply(self, cmd, rid, ok: bool, **fields) -> bytes:
+        if not ok:
+            self.counters["ctl_errors"] += 1
+        reply = {"ok": ok, "cmd": cmd, **({"id": rid} if rid is not None else {}), **fields}
+        return json.dumps(reply, separators=(",", ":"), default=str).encode() + b"\n"
+
+    def _ctl_command(self, tick: int, cmd: str, request: dict, events: list) -> dict:
+        if cmd == "status":
+            return self.status()
+        if cmd == "engage":
+            reason = self._engage(tick, events)
+            if reason is not None:
+                events.append({"event": "engage_refused", "tick": tick, "reason": reason,
+                               "source": "ctl"})
+                raise CtlError(f"engage refused: {reason}")
+            return {"state": self.safety.state.value}
+        if cmd == "disengage":
+            self._disengage(tick, "operator", events)
+            return {"state": self.safety.state.value}
+        if cmd == "hold":
+            self.setpoint.hold(self.estimator.y[0:4])
+            return {"ref": self.setpoint.ref.tolist()}
+        if cmd == "set-origin":
+            if self.safety.engaged:
+                raise CtlError("disengage first: the reference is in the current frame")
+            self.estimator.set_origin()
+            self._predictor_reset_tick = None  # the frame moves: restart the predictors
+            return {}
+        if cmd == "goto":
+            try:
+                x, y, z, yaw = (_number(request, k) for k in ("x", "y", "z", "yaw"))
+            except KeyError as err:
+                raise CtlError(f"goto needs numbers x, y, z (m) and yaw (rad): {err}") from err
+            problem = self._goto(x, y, z, yaw)
+            if problem:
+                raise CtlError(problem)
+            return {"target": list(self.setpoint.target)}
+        if cmd == "mission":
+            return self._ctl_mission(request)
+        raise CtlError(f"unknown command {cmd[:40]!r}; commands: {', '.join(_CTL_COMMANDS)}")
+
+    def _ctl_mission(self, request: dict) -> dict:
+        text = request.get("text")
+        if text is None:
+            plan = self.config.mission
+        elif not isinstance(text, str):
+            raise CtlError("mission text must be a string (a mission file's TOML)")
+        else:
+            try:
+                plan = parse_mission(text)
+            except ConfigError as err:
+                raise CtlError(str(err)) from err
+        if not self.safety.engaged:
+            raise CtlError("not engaged")
+        problem = self.setpoint.start_mission(plan)
+        if problem:
+            raise CtlError(problem)
+        return {"waypoints": len(plan.waypoints)}
+
+    def _goto(self, x: float, y: float, z: float, yaw: float) -> str | None:
+        if not self.safety.engaged:
+            return "not engaged"
+        if self.safety.state in (State.HOLD, State.SURFACE):
+            return f"in {self.safety.state.value}"
+        return self.setpoint.goto(x, y, z, yaw)
+
+    def status(self) -> dict:
+        """The state a `kpiod ctl status` shows (plain JSON types)."""
+        est = self.estimator
+        return {
+            "tick": self._tick,
+            "state": self.safety.state.value,
+            "reason": self.safety.reason,
+            "active_cause": self.safety.active,
+            "engaged": self.safety.engaged,
+            "armed": self.armed,
+            "mode": _mode_name(self.custom_mode),
+            "controller": self.controller.name,
+            "y": est.y.tolist(),
+            "valid": est.valid.tolist(),
+            "age_ticks": est.age.tolist(),
+            "ref": self.setpoint.ref.tolist(),
+            "setpoint": self.setpoint.kind,
+            "prediction": self.controller.prediction.tolist(),
+            "surface_pressure_hpa": est.surface_pressure_hpa,
+            "battery_v": None if math.isnan(self.battery_v) else self.battery_v,
+            "leak": self.leak,
+            "counters": {**self.counters, "estimator_rejected": est.rejected,
+                         "dvl_no_lock": est.no_lock,
+                         "dvl_errors": sum(self.dvl_decoder.stats.errors.values()),
+                         "mavlink_bad_frames": self.codec.stats.bad_frames
+                         + self._topside_parser.stats.bad_frames},
+        }
+
+    # --- control and output ---------------------------------------------------------------------
+    def _reset_predictors(self, tick: int) -> None:
+        self.controller.reset(self.estimator.y)
+        self._predictor_reset_tick = tick
+
+    def _advance_missed(self, missed: int) -> None:
+        """Ticks the shell skipped: the vehicle kept the held command; the predictors and the
+        delay ring advance with it so the τ-tick history stays aligned."""
+        est = self.estimator
+        for _ in range(min(missed, self.controller.tau_ticks + self._delay + 1)):
+            self.controller.step(est.y, self._nothing_valid, self.setpoint.ref, engaged=False)
+            self.controller.commit(self.u_applied, self.saturated)
+            if self._delay:
+                self._ring[self._ring_i] = self.sticks
+                self._ring_i = (self._ring_i + 1) % self._delay
+
+    def _control(self, tick: int, events: list) -> None:
+        est, state = self.estimator, self.safety.state
+        hold = self.config.safety.hold_action == "hold"
+        controlled = state in (State.NOMINAL, State.DEGRADED) or (state == State.HOLD and hold)
+        ref = self.setpoint.step(tick, est.y, est.valid, events)
+        u = self.controller.step(est.y, est.valid, ref, engaged=controlled)
+        if not (finite(u) and finite(self.controller.prediction)):
+            events.append({"event": "non_finite", "tick": tick, "engaged": self.safety.engaged})
+            self.safety.fault(tick, "non_finite", events)
+            self._reset_predictors(tick)
+            state, controlled = self.safety.state, False
+            u[:] = 0.0
+        if controlled:
+            if state == State.HOLD:
+                self._mask_unmeasured(u)
+            self.limiter.limit(u, self.u_cmd)
+            self.actuator.apply(self.u_cmd, self.sticks, self.u_applied, self.saturated)
+        elif state == State.SURFACE:
+            self.limiter.limit(self._surface, self.u_cmd)
+            self.actuator.apply(self.u_cmd, self.sticks, self.u_applied, self.saturated)
+        elif state in ENGAGED:  # HOLD, neutral
+            self.u_cmd[:] = 0.0
+            self.sticks[:] = 0.0
+            self.u_applied[:] = 0.0
+            self.saturated[:] = False
+            self.limiter.follow(self.u_applied)
+        else:  # the pilot's: the predictors are fed what the autopilot reports applied
+            self.u_cmd[:] = 0.0
+            self.sticks[:] = 0.0
+            self.saturated[:] = False
+            if self._rc.fresh(tick):
+                np.copyto(self.u_applied, self._rc_force)
+            else:
+                self.u_applied[:] = 0.0
+            self.limiter.follow(self.u_applied)
+        self.controller.commit(self.u_applied, self.saturated)
+        if state in ENGAGED:
+            self.overrides.command()
+        else:
+            self.overrides.stop()
+        self._delay_stage(tick, controlled)
+
+    def _mask_unmeasured(self, u) -> None:
+        """HOLD with what is left: no command on an axis whose pose is not measured."""
+        valid = self.estimator.valid
+        if not (valid[X] and valid[Y]):
+            u[SURGE] = u[SWAY] = 0.0
+        if not valid[Z]:
+            u[HEAVE] = 0.0
+        if not valid[PSI]:
+            u[YAW] = 0.0
+
+    def _delay_stage(self, tick: int, controlled: bool) -> None:
+        """The injected delay: controlled commands wait `delay` ticks; failsafe commands bypass
+        it, and the predictors restart whenever the bypass begins or ends."""
+        if not self._delay:
+            np.copyto(self.sticks_out, self.sticks)
+            return
+        if controlled != self._delayed:
+            self._delayed = controlled
+            self._ring[:] = 0.0
+            self._reset_predictors(tick)
+        if controlled:
+            np.copyto(self.sticks_out, self._ring[self._ring_i])
+            self._ring[self._ring_i] = self.sticks
+            self._ring_i = (self._ring_i + 1) % self._delay
+        else:
+            np.copyto(self.sticks_out, self.sticks)
+
+    def _output(self, tick: int, tx: Tx, events: list) -> None:
+        """ch1–6 first; then, once the start-up sequence is over and until shutdown, the
+        telemetry: STATUSTEXT per transition, HEARTBEAT, interval requests, state values."""
+        frame = self._override_frame(self.overrides.next())
+        if frame is not None:
+            tx.autopilot.append(frame)
+        if not self._started or self._stopping:
+            self._started = self._started or self.overrides.phase == Overrides.SILENT
+            return
+        for event in events:
+            if event["event"] == "failsafe":
+                severity = (mavlink2.MAV_SEVERITY_INFO if event["to"] in ("NOMINAL", "IDLE")
+                            else mavlink2.MAV_SEVERITY_WARNING)
+                tx.autopilot.append(self.codec.statustext(
+                    severity, f"kpiod {event['from']}>{event['to']} {event['reason']}"))
+        if tick >= self._next_heartbeat:
+            self._next_heartbeat = tick + self._heartbeat_period
+            tx.autopilot.append(self.codec.heartbeat())
+        if tick >= self._next_interval:
+            self._next_interval = tick + self._interval_period
+            for message_id in self._stream_ids:
+                tx.autopilot.append(self.codec.set_message_interval(
+                    *self._autopilot, message_id, self._interval_us))
+        if tick >= self._next_status:
+            self._next_status = tick + self._status_period
+            ms = int(round(tick * self.dt * 1000.0)) & 0xFFFFFFFF
+            errors = (self.estimator.rejected + sum(self.dvl_decoder.stats.errors.values())
+                      + self.codec.stats.bad_frames + self._topside_parser.stats.bad_frames)
+            for name, value in (("KP_STATE", STATE_CODE[self.safety.state]),
+                                ("KP_ENGAGED", float(self.safety.engaged)),
+                                ("KP_ERRORS", float(errors))):
+                tx.autopilot.append(self.codec.named_value_float(ms, name, float(value)))
+
+    def _override_frame(self, phase: str) -> bytes | None:
+        target = self._autopilot
+        if self.config.autopilot.output == "manual_control":
+            s = self.sticks_out
+            if phase == Overrides.COMMAND:
+                return self.codec.manual_control(
+                    int(round(1000.0 * float(s[SURGE]))), int(round(1000.0 * float(s[SWAY]))),
+                    int(round(500.0 + 500.0 * float(s[HEAVE]))),
+                    int(round(1000.0 * float(s[YAW]))), target=target[0])
+            if phase == Overrides.NEUTRAL:
+                return self.codec.manual_control(0, 0, 500, 0, target=target[0])
+            return None  # MANUAL_CONTROL has no release: stop sending
+        if phase == Overrides.COMMAND:
+            s = self.sticks_out
+            pwm = [1500, 1500, pwm_from_stick(float(s[HEAVE])), pwm_from_stick(float(s[YAW])),
+                   pwm_from_stick(float(s[SURGE])), pwm_from_stick(float(s[SWAY]))]
+            return self.codec.rc_channels_override(*target, override_motion_channels(pwm))
+        if phase == Overrides.NEUTRAL:
+            return self.codec.rc_channels_override(*target,
+                                                   override_motion_channels(NEUTRAL_PWM))
+        if phase == Overrides.RELEASE:
+            return self.codec.rc_channels_override(*target, release_motion_channels())
+        return None
+
+    def _summarise(self, tick: int, late: bool) -> None:
+        s, est, pred = self.summary, self.estimator, self.controller.prediction
+        s["tick"] = float(tick)
+        s["state"] = float(STATE_CODE[self.safety.state])
+        s["engaged"] = float(self.safety.engaged)
+        s["armed"] = float(self.armed)
+        s["late"] = float(late)
+        for i, name in enumerate(NAMES):
+            s["y_" + name] = float(est.y[i])
+            s["valid_" + name] = float(est.valid[i])
+            s["pred_" + name] = float(pred[i])
+        ref = self.setpoint.ref
+        for i, (a, b, c, d) in enumerate((("ref_x", "u_req_x", "u_applied_x", "stick_surge"),
+                                          ("ref_y", "u_req_y", "u_applied_y", "stick_sway"),
+                                          ("ref_z", "u_req_z", "u_applied_z", "stick_heave"),
+                                          ("ref_psi", "u_req_n", "u_applied_n", "stick_yaw"))):
+            s[a] = float(ref[i])
+            s[b] = float(self.u_cmd[i])
+            s[c] = float(self.u_applied[i])
+            s[d] = float(self.sticks_out[i])
+
+
+class CtlError(Exception):
+    """A control-socket command that cannot be done; the message goes back to the client."""
+
+
+def _number(request: dict, key: str) -> float:
+    value = request[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            not math.isfinite(value):
+        raise CtlError(f"{key} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _mode_name(mode: int | None) -> str | None:
+    if mode is None:
+        return None
+    try:
+        return SubMode(mode).name.lower()
+    except ValueError:
+        return str(mode)
