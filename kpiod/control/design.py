@@ -24,9 +24,9 @@ from kpiod.control.stability import link_radius, time_constant_s
 class ObserverWeights:
     """Dual-DARE weights: process noise per state group, measurement noise per output group."""
 
-    q_pose: float = 1e-4
+    q_pose: float = 1e-2
     q_velocity: float = 1e-2
-    q_discrepancy: float = 1e-6
+    q_discrepancy: float = 1e-3
     r_pose: float = 1e-2
     r_velocity: float = 1e-2
 
@@ -51,34 +51,36 @@ def dare_gain(ext: ExtendedModel, weights: ObserverWeights) -> np.ndarray:
 
 
 def alpha_search(ext: ExtendedModel, K0: np.ndarray, h: int,
-                 alphas=None) -> tuple[float, float]:
-    """The α in (0, 1] minimising the companion radius of the link with gain α·K₀ (grid then
-    golden-section refinement). Returns (α, radius)."""
-    KC = K0 @ ext.C
-    grid = np.geomspace(1e-3, 1.0, 16) if alphas is None else np.asarray(alphas)
-    radii = [link_radius(ext.A, a * KC, h) for a in grid]
-    i = int(np.argmin(radii))
-    lo = grid[max(i - 1, 0)]
-    hi = grid[min(i + 1, len(grid) - 1)]
-    phi = (np.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo, hi
-    c, d = b - phi * (b - a), a + phi * (b - a)
-    fc, fd = link_radius(ext.A, c * KC, h), link_radius(ext.A, d * KC, h)
-    for _ in range(12):
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - phi * (b - a)
-            fc = link_radius(ext.A, c * KC, h)
-        else:
-            a, c, fc = c, d, fd
-            d = a + phi * (b - a)
-            fd = link_radius(ext.A, d * KC, h)
-    best = min([(radii[i], float(grid[i])), (fc, float(c)), (fd, float(d))])
-    return best[1], best[0]
+                 alpha_max: tuple[float, float] = (1.0, 1.0)) -> tuple[float, float, float]:
+    """Scale the DARE gain by (α_z on the state rows, α_d on the discrepancy rows) to minimise
+    the companion radius of the link: a coarse log grid, then a local refinement, with α capped
+    by `alpha_max` (long chains amplify transients link to link: capping the gain trades link
+    speed for a smaller transient). Returns (α_z, α_d, radius); α_d is 1 without d."""
+    n_z = ext.size - (8 if ext.integral else 0)
+
+    def radius(az: float, ad: float) -> float:
+        K = K0.copy()
+        K[:n_z] *= az
+        K[n_z:] *= ad
+        return link_radius(ext.A, K @ ext.C, h)
+
+    grid_z = np.geomspace(1e-3, 1.0, 13) * alpha_max[0]
+    grid_d = np.geomspace(1e-4, 1.0, 13) * alpha_max[1] if ext.integral else np.ones(1)
+    best = min((radius(az, ad), az, ad) for az in grid_z for ad in grid_d)
+    step = (grid_z[1] / grid_z[0]) ** 0.5
+    for _ in range(4):  # local refinement around the best grid point
+        _, az0, ad0 = best
+        cand = [(radius(az0 * fz, ad0 * fd), az0 * fz, ad0 * fd)
+                for fz in (1 / step, 1.0, step) for fd in ((1 / step, 1.0, step) if ext.integral else (1.0,))
+                if az0 * fz <= alpha_max[0] and ad0 * fd <= alpha_max[1]]
+        best = min([best, *cand])
+        step = step ** 0.5
+    return float(best[1]), float(best[2]), float(best[0])
 
 
 def design_link(model, name: str, h: int, *, relift: bool,
-                weights: ObserverWeights = ObserverWeights()) -> tuple[dict, dict]:
+                weights: ObserverWeights = ObserverWeights(),
+                alpha_max: tuple[float, float] = (1.0, 1.0)) -> tuple[dict, dict]:
     """Design one link for controller `name` ("kpio", "kpo" or "kpio-exact", the latter h = 0).
 
     Returns (arrays, meta): arrays "K" (on the model the predictor runs, for the check) and
@@ -87,12 +89,15 @@ def design_link(model, name: str, h: int, *, relift: bool,
     integral = name != "kpo"
     ext = extended_model(model, relift=relift, integral=integral)
     K0 = dare_gain(ext, weights)
+    n_z = ext.size - (8 if integral else 0)
     if h == 0:
-        alpha, radius = 1.0, link_radius(ext.A, K0 @ ext.C, 0)
+        alpha_z, alpha_d, radius = 1.0, 1.0, link_radius(ext.A, K0 @ ext.C, 0)
     else:
-        alpha, radius = alpha_search(ext, K0, h)
-    K = alpha * K0
-    meta = {"h": h, "alpha": alpha, "radius": radius,
+        alpha_z, alpha_d, radius = alpha_search(ext, K0, h, alpha_max)
+    K = K0.copy()
+    K[:n_z] *= alpha_z
+    K[n_z:] *= alpha_d
+    meta = {"h": h, "alpha_z": alpha_z, "alpha_d": alpha_d, "radius": radius,
             "time_constant_s": time_constant_s(radius, model.dt_s), "relift": relift,
             "form": ext.form, "weights": asdict(weights)}
     return {"K": K, "K_full": embed_gain(K, ext, model.observables.size)}, meta

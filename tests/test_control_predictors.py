@@ -1,0 +1,158 @@
+"""The predictor chains (eq. 20), kpio-exact and the stability check, on exact linear models."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kpiod.control.chain import ChainPredictor
+from kpiod.control.design import ObserverWeights, dare_gain, design_link
+from kpiod.control.exact import ExactPredictor
+from kpiod.control.extended import extended_model
+from kpiod.control.stability import UnstableLinkError, check_link, companion_matrix, link_radius
+from kpiod.model.koopman import KoopmanModel
+from kpiod.model.observables import Observables
+
+TAU = 50
+ALL_VALID = np.ones(8, dtype=bool)
+
+
+def linear_model() -> KoopmanModel:
+    """A known linear 'vehicle': identity observables, stable coupled velocity dynamics."""
+    obs = Observables(np.zeros(4), np.ones(4), np.zeros((0, 4)), None)
+    A_v = np.diag([0.95, 0.93, 0.90, 0.85])
+    A_v[0, 1] = 0.02
+    B_v = np.diag([0.002, 0.002, 0.0015, 0.01])
+    return KoopmanModel(0.04, obs, A_v, B_v, np.zeros(4))
+
+
+def delayed_plant(model, T, seed=0, disturbance=None):
+    """True lifted states X (T+1, N) of the model driven by U delayed TAU ticks (+ E·v)."""
+    rng = np.random.default_rng(seed)
+    U = np.zeros((T, 4))
+    for k in range(0, T, 100):
+        U[k:k + 100] = rng.normal(0.0, 20.0, 4)
+    X = np.zeros((T + 1, model.N))
+    X[0, 3] = 3.0  # start at a heading far from 0: the gains are yaw-equivariant
+    for k in range(T):
+        model.step(X[k], U[k - TAU] if k >= TAU else np.zeros(4), X[k + 1])
+        if disturbance is not None:
+            X[k + 1, :8] += disturbance
+    return X, U
+
+
+def prediction_errors(predictor, X, U):
+    """Max |ŷ[k+τ] − y[k+τ]| per tick (yaw difference wrapped: 2π apart is the same heading)."""
+    y0 = X[0, :8].copy()
+    y0[0] += 1.0  # start the predictor wrong
+    y0[4] += 0.3
+    predictor.reset(y0)
+    err = np.zeros(len(U) - TAU)
+    for k in range(len(err)):
+        predictor.observe(X[k, :8], ALL_VALID)
+        diff = predictor.prediction - X[k + TAU, :8]
+        diff[3] = math.remainder(diff[3], 2 * math.pi)
+        err[k] = np.max(np.abs(diff))
+        predictor.advance(U[k])
+    return err
+
+
+# (n, ticks simulated, settling ticks after which the error must stay < 1e-6, gain cap)
+CHAINS = [(1, 14000, 12000, (1.0, 1.0)), (5, 3000, 2000, (1.0, 1.0)),
+          (10, 3000, 1500, (1.0, 1.0)), (50, 6000, 5000, (0.2, 0.1))]
+
+
+@pytest.mark.parametrize(("n", "T", "settle", "cap"), CHAINS)
+def test_kpio_chain_converges_to_the_true_future_state(n, T, settle, cap):
+    model = linear_model()
+    gains, meta = design_link(model, "kpio", TAU // n, relift=False, alpha_max=cap)
+    assert meta["radius"] < 1.0
+    X, U = delayed_plant(model, T)
+    err = prediction_errors(ChainPredictor(model, gains["K_full"], TAU, n), X, U)
+    assert err[0] > 0.5  # it really started wrong
+    assert np.max(err[settle:]) < 1e-6, f"n={n}: error {np.max(err[settle:]):.3g} after {settle} ticks"
+
+
+def test_kpio_exact_converges_to_the_true_future_state():
+    model = linear_model()
+    gains, _ = design_link(model, "kpio-exact", 0, relift=False)
+    X, U = delayed_plant(model, 2000)
+    err = prediction_errors(ExactPredictor(model, gains["K_full"], TAU, relift=False), X, U)
+    assert np.max(err[500:]) < 1e-6
+
+
+def test_integral_state_removes_a_constant_disturbance_and_kpo_does_not():
+    model = linear_model()
+    v = np.array([2e-4, -1e-4, 1e-4, 0.0, 2e-3, -1e-3, 1e-3, 1e-3])  # E·v per tick, E = C_cᵀ
+    X, U = delayed_plant(model, 5000, seed=1, disturbance=v)
+    final = {}
+    for name, n in (("kpio", 10), ("kpo", 10), ("kpio-exact", 1)):
+        gains, _ = design_link(model, name, 0 if name == "kpio-exact" else TAU // n, relift=False)
+        if name == "kpio-exact":
+            p = ExactPredictor(model, gains["K_full"], TAU, relift=False)
+        else:
+            p = ChainPredictor(model, gains["K_full"], TAU, n, integral=name == "kpio")
+        final[name] = np.max(prediction_errors(p, X, U)[-500:])
+    assert final["kpio"] < 1e-6
+    assert final["kpio-exact"] < 1e-6
+    assert final["kpo"] > 1e-3, final
+
+
+def test_stability_check_accepts_the_design_and_rejects_a_growing_link():
+    model = linear_model()
+    ext = extended_model(model, relift=False, integral=True)
+    h = 5
+    gains, meta = design_link(model, "kpio", h, relift=False)
+    ok = check_link(ext.A, gains["K"] @ ext.C, h, model.dt_s, 10.0, "designed")
+    assert ok.radius == pytest.approx(meta["radius"])
+    # the full DARE gain is Schur for h = 0 but its delayed link is unstable
+    K0 = dare_gain(ext, ObserverWeights())
+    assert link_radius(ext.A, K0 @ ext.C, 0) < 1.0
+    rho = link_radius(ext.A, K0 @ ext.C, h)
+    assert rho > 1.0
+    with pytest.raises(UnstableLinkError, match=f"{rho:.6f}"):
+        check_link(ext.A, K0 @ ext.C, h, model.dt_s, 10.0, "full DARE gain")
+    # the error recursion e[k+1] = A e[k] − KC e[k−h] really grows at the predicted rate
+    M = companion_matrix(ext.A, K0 @ ext.C, h)
+    e = np.random.default_rng(0).normal(size=M.shape[0])
+    norms = []
+    for _ in range(600):
+        e = M @ e
+        norms.append(np.linalg.norm(e))
+    growth = (norms[-1] / norms[-101]) ** (1 / 100)
+    assert growth == pytest.approx(rho, rel=5e-3)
+
+
+def test_stability_check_refuses_a_stable_but_useless_slow_link():
+    model = linear_model()
+    ext = extended_model(model, relift=False, integral=True)
+    gains, _ = design_link(model, "kpio", 5, relift=False)
+    with pytest.raises(UnstableLinkError, match="too slow"):
+        check_link(ext.A, 1e-3 * gains["K"] @ ext.C, 5, model.dt_s, 10.0, "tiny gain")
+
+
+def dithered_yaw_predictions(predictor, centre):
+    """Predicted yaw while the measured yaw dithers ±1 mrad around `centre` (rad)."""
+    y = np.array([1.0, 2.0, 3.0, centre, 0, 0, 0, 0])
+    predictor.reset(y)
+    yaws = []
+    for k in range(400):
+        y[3] = centre + (1e-3 if k % 2 else -1e-3)
+        if y[3] > math.pi:
+            y[3] -= 2 * math.pi  # what an autopilot reports: (−π, π]
+        predictor.observe(y, ALL_VALID)
+        yaws.append(predictor.prediction[3])
+        predictor.advance(np.zeros(4))
+    return np.array(yaws)
+
+
+def test_chain_is_undisturbed_by_measured_yaw_dithering_across_pi():
+    """The same dither across ±π as around π/2 gives the same predictions, shifted: no 2π anywhere."""
+    model = linear_model()
+    gains, _ = design_link(model, "kpio", 5, relift=False)
+    across = dithered_yaw_predictions(ChainPredictor(model, gains["K_full"], TAU, 10), math.pi)
+    away = dithered_yaw_predictions(ChainPredictor(model, gains["K_full"], TAU, 10), math.pi / 2)
+    assert np.max(np.abs((across - math.pi) - (away - math.pi / 2))) < 1e-9
+    assert np.max(np.abs(np.diff(across))) < 1.0
