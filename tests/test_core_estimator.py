@@ -1,0 +1,130 @@
+"""The sensor board: depth from pressure, pose integration, dead reckoning, mounting, staleness."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from test_core_support import make_config
+
+from kpiod.estimator import G0_MPS2, PSI, Estimator, U, V, W, X, Y, Z
+from kpiod.protocol.dvl_records import DvlPosition, DvlVelocity
+
+
+def velocity(vx=0.0, vy=0.0, vz=0.0, valid=True, water=False) -> DvlVelocity:
+    return DvlVelocity(vx=vx, vy=vy, vz=vz, valid=valid, altitude_m=2.0, fom=0.01, time_ms=80.0,
+                       time_of_validity_us=None, time_of_transmission_us=None, status=0,
+                       water_track=water)
+
+
+def position(x, y, yaw, valid=True) -> DvlPosition:
+    return DvlPosition(ts_s=0.0, x=x, y=y, z=1.0, std_m=0.1, roll_rad=0.0, pitch_rad=0.0,
+                       yaw_rad=yaw, status=0 if valid else 1, valid=valid)
+
+
+def estimator(**sections) -> Estimator:
+    return Estimator(make_config(**sections))
+
+
+def test_depth_follows_the_pressure_and_the_specific_gravity():
+    est = estimator(autopilot={"surface_pressure_hpa": 1000.0, "water_specific_gravity": 1.024})
+    est.pressure(0, 1000.0 + 50.0)
+    est.update(0)
+    assert est.y[Z] == pytest.approx(50.0 * 100.0 / (1024.0 * G0_MPS2))
+    assert est.valid[Z]
+
+
+def test_depth_is_invalid_until_the_surface_pressure_is_captured():
+    est = estimator(autopilot={"surface_pressure_hpa": 0.0, "surface_samples": 3})
+    events = [est.pressure(k, 1010.0 + k) for k in range(3)]
+    est.update(2)
+    assert events[:2] == [None, None] and events[2]["hpa"] == pytest.approx(1011.0)
+    assert not est.valid[Z]
+    est.pressure(3, 1011.0 + 98.0665)
+    est.update(3)
+    assert est.valid[Z] and est.y[Z] == pytest.approx(1.0)
+
+
+def test_the_pose_integrates_the_body_velocity_with_the_yaw():
+    est = estimator()
+    for k in range(25):  # 1 s at 25 Hz, heading east (ψ = π/2), 0.4 m/s forward, 0.1 m/s right
+        est.attitude(k, 0.0, 0.0, math.pi / 2, 0.0, 0.0, 0.0)
+        est.dvl_velocity(k, velocity(0.4, 0.1, 0.0))
+        est.update(k)
+    assert est.y[X] == pytest.approx(-0.1, abs=1e-9)  # right of east is south
+    assert est.y[Y] == pytest.approx(0.4, abs=1e-9)
+    assert est.valid[X] and est.valid[U] and est.y[PSI] == pytest.approx(math.pi / 2)
+
+
+def test_a_stale_dvl_freezes_and_masks_the_pose_and_velocity():
+    est = estimator()  # dvl.watchdog_s 0.6 s = 15 ticks
+    est.dvl_velocity(0, velocity(1.0))
+    for k in range(0, 30):
+        est.attitude(k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        est.update(k)
+        if k == 15:
+            assert est.valid[U] and est.age[U] == 15
+    assert not est.valid[U] and not est.valid[X] and est.valid[PSI]
+    assert est.y[X] == pytest.approx(16 * 0.04)  # integrated over ticks 0 … 15 only
+    assert est.age[U] == 29
+
+
+def test_the_mounting_yaw_and_lever_arm_apply():
+    est = estimator(dvl={"yaw_offset_deg": 180.0, "lever_arm_m": [0.0, 0.0, 0.2]})
+    est.attitude(0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0)  # pitch rate q = 0.5 rad/s
+    est.dvl_velocity(0, velocity(0.3, 0.1, 0.0))
+    est.update(0)
+    # v_cg = R_z(π) v_dvl − ω × r, ω × r = (q·rz, −p·rz, 0) = (0.1, 0, 0)
+    assert est.y[U] == pytest.approx(-0.3 - 0.1)
+    assert est.y[V] == pytest.approx(-0.1)
+    assert est.y[W] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_reports_without_lock_and_water_track_are_not_measurements():
+    est = estimator()
+    est.dvl_velocity(0, velocity(1.0, valid=False))
+    est.dvl_velocity(0, velocity(1.0, water=True))
+    est.update(0)
+    assert not est.valid[U] and est.no_lock == 1
+
+
+def test_non_finite_samples_are_dropped_and_counted():
+    est = estimator()
+    est.attitude(0, 0.0, math.nan, 0.0, 0.0, 0.0, 0.0)
+    est.pressure(0, math.inf)
+    est.pressure(0, -5.0)
+    est.update(0)
+    assert est.rejected == 3 and not est.valid[PSI] and not est.valid[Z]
+
+
+def test_dead_reckoning_is_rotated_into_the_mission_frame():
+    est = estimator(dvl={"use_dead_reckoning": True})
+    # at the origin the autopilot heads north (0) while the DVL's own frame says 90°
+    est.attitude(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    est.dvl_position(0, position(5.0, 5.0, math.pi / 2))
+    est.update(0)
+    assert est.y[X] == 0.0 and est.y[Y] == 0.0 and est.valid[X]
+    # θ = ψ₀ − ψ_dr₀ = −π/2: a DVL-frame move of (0, −2) m is (−2, 0) m, 2 m south
+    est.attitude(1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    est.dvl_position(1, position(5.0, 3.0, math.pi / 2))
+    est.update(1)
+    assert est.y[X] == pytest.approx(-2.0) and est.y[Y] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_dead_reckoning_waits_for_its_first_report_to_set_the_origin():
+    est = estimator(dvl={"use_dead_reckoning": True})
+    est.attitude(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    est.update(0)
+    assert est.origin_pending and not est.valid[X]
+
+
+def test_set_origin_zeroes_the_integrated_pose():
+    est = estimator()
+    for k in range(10):
+        est.attitude(k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        est.dvl_velocity(k, velocity(0.5))
+        est.update(k)
+    assert est.y[X] > 0.1
+    est.set_origin()
+    est.update(10)
+    assert est.y[X] == pytest.approx(0.5 * 0.04)  # the one tick integrated since
