@@ -31,7 +31,9 @@ def test_identity_observables_recover_a_known_linear_system_exactly():
     rng = np.random.default_rng(0)
     system = random_linear_system(rng)
     runs = [simulate(system, rng, 300) for _ in range(3)]
-    fit = fit_edmd(runs, IDENTITY, ridge=0.0)
+    identity = Observables.fit(np.vstack([r.nu for r in runs]), n_rbf=0, hydro=())
+    assert identity.size == 4
+    fit = fit_edmd(runs, identity, ridge=0.0)
     for estimate, truth in zip((fit.A_v, fit.B_v, fit.c_v), system, strict=True):
         np.testing.assert_allclose(estimate, truth, rtol=0, atol=1e-9)
     assert fit.n_pairs == 3 * 299

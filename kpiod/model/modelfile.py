@@ -94,15 +94,18 @@ def save_model(
     members[META] = np.frombuffer(_canonical(meta), dtype=np.uint8)
 
     tmp = path.with_name(path.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
-        for name in sorted(members):
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, members[name], allow_pickle=False)
-            info = zipfile.ZipInfo(name + ".npy", date_time=_ZIP_DATE)
-            info.create_system = 3
-            info.external_attr = 0o644 << 16
-            zf.writestr(info, buf.getvalue())
-    os.replace(tmp, path)
+    try:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
+            for name in sorted(members):
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, members[name], allow_pickle=False)
+                info = zipfile.ZipInfo(name + ".npy", date_time=_ZIP_DATE)
+                info.create_system = 3
+                info.external_attr = 0o644 << 16
+                zf.writestr(info, buf.getvalue())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_model(
