@@ -55,11 +55,8 @@ _RX_CHANNEL = {
     "topside": Channel.RX_TOPSIDE,
     "ctl": Channel.RX_CTL,
 }
-_SUMMARY_CHANNEL = {
-    "state": Channel.STATE,
-    "command": Channel.COMMAND,
-    "controller": Channel.CONTROLLER,
-}
+_COMMAND_KEYS = ("u_req_", "u_applied_", "stick_")
+_CONTROLLER_KEYS = ("pred_",)
 SELECT_SLACK_NS = 1_500_000
 """epoll rounds its timeout up to whole ms: the selector sleeps until this close to the
 deadline, ``time.sleep`` (clock_nanosleep, ns resolution) does the rest."""
@@ -251,6 +248,27 @@ class TimingWindow:
         return event
 
 
+def split_summary(summary: Mapping[str, float]) -> dict[int, dict[str, float]]:
+    """``core.summary`` (one flat map of floats) as the recording's three summary channels:
+    ``command`` the command requested, applied and sent (``u_req_*``, ``u_applied_*``,
+    ``stick_*``), ``controller`` its internals (``pred_*``, the prediction ŷ[k+τ]), ``state``
+    everything else (tick, safety state, flags, y and validity, reference). Empty ones are
+    left out."""
+    parts: dict[int, dict[str, float]] = {
+        Channel.STATE: {},
+        Channel.COMMAND: {},
+        Channel.CONTROLLER: {},
+    }
+    for key, value in summary.items():
+        if key.startswith(_COMMAND_KEYS):
+            parts[Channel.COMMAND][key] = value
+        elif key.startswith(_CONTROLLER_KEYS):
+            parts[Channel.CONTROLLER][key] = value
+        else:
+            parts[Channel.STATE][key] = value
+    return {channel: payload for channel, payload in parts.items() if payload}
+
+
 # --- the shell -----------------------------------------------------------------------------------
 
 
@@ -400,9 +418,8 @@ class Shell:
             self._put(slot, Channel.TX_CTL, reply)
         summary = getattr(self._core, "summary", None)
         if isinstance(summary, Mapping):
-            for name, channel in _SUMMARY_CHANNEL.items():
-                if name in summary:
-                    self._put(slot, channel, summary[name])
+            for channel, payload in split_summary(summary).items():
+                self._put(slot, channel, payload)
         for event in events:
             self._put(slot, Channel.EVENT, event)
         self._put(slot, Channel.TIMING, {"late_ns": slot.late_ns, "compute_ns": compute_ns})
@@ -432,9 +449,15 @@ class Shell:
             f"{link.status.name} {'up' if link.status.up else 'down'}" for link in self.links.all()
         ]
         parts.append(f"late {self.scheduler.late_ticks} (skipped {self.scheduler.skipped_slots})")
-        state = getattr(self._core, "status_text", None)
-        if isinstance(state, str) and state:
-            parts.append(state)
+        status = getattr(self._core, "status", None)
+        if callable(status):
+            core = status()
+            parts += [
+                f"{core.get('state')} ({core.get('reason') or 'ok'})",
+                "engaged" if core.get("engaged") else "disengaged",
+                "armed" if core.get("armed") else "disarmed",
+                f"mode {core.get('mode')}",
+            ]
         return "; ".join(parts)
 
     def _notify(self, slot: Slot) -> None:
@@ -471,47 +494,65 @@ class SetupError(Exception):
         self.event = event
 
 
-def _load(
+@dataclasses.dataclass(frozen=True, slots=True)
+class Startup:
+    """What the daemon loaded before opening anything."""
+
+    config: Any
+    core: Any
+    rx_type: Callable[..., Any]
+    links: LinkPlan
+    signer: FrameSigner | None
+    model_bytes: bytes
+
+
+def load(
     config_path: str | os.PathLike[str],
     state_dir: str | os.PathLike[str] | None,
-    environ: Mapping[str, str],
-) -> tuple[Any, Any, Any, LinkPlan, FrameSigner | None]:
-    """Config, Core, Rx type, link plan, signer; ``SetupError`` (exit 2) on anything bad."""
+    environ: Mapping[str, str] = os.environ,
+) -> Startup:
+    """Config, link plan, signing key, model file, Core; ``SetupError`` (exit 2) naming the
+    fault when any of them is bad. The ``pid`` controller runs without a model when the
+    configuration names none."""
     from kpiod.config import ConfigError, load_config, model_path
     from kpiod.core import Core, Rx
+    from kpiod.model.modelfile import ModelFileError, load_model
 
     try:
         config = load_config(config_path)
-    except ConfigError as error:
-        raise SetupError(EXIT_BAD_INPUT, "bad_config", str(error)) from None
-    try:
         plan = plan_links(config, state_dir, environ)
-    except ValueError as error:
-        raise SetupError(EXIT_BAD_INPUT, "bad_config", f"{config_path}: {error}") from None
+    except (ConfigError, ValueError) as error:
+        raise SetupError(EXIT_BAD_INPUT, "bad_config", f"{error}") from None
     signer = None
     if config.autopilot.signing_key_file:
         try:
             signer = FrameSigner(load_signing_key(config.autopilot.signing_key_file))
         except SigningKeyError as error:
             raise SetupError(EXIT_BAD_INPUT, "bad_signing_key", str(error)) from None
-    model = model_path(config)
+    model_file, model_bytes = None, b""
+    if config.controller.kind != "pid" or config.controller.model_file:
+        path = model_path(config)
+        try:
+            model_file = load_model(path, dt_s=1.0 / config.loop.rate_hz)
+            model_bytes = path.read_bytes()
+        except (ModelFileError, OSError) as error:
+            raise SetupError(EXIT_BAD_INPUT, "bad_model", str(error)) from None
     try:
-        core = Core(config, model)
-    except (ValueError, OSError, KeyError) as error:
-        raise SetupError(
-            EXIT_BAD_INPUT, "bad_model", f"{model}: {type(error).__name__}: {error}"
-        ) from None
-    return config, core, Rx, plan, signer
+        core = Core(config, model_file)
+    except ValueError as error:  # CoreBuildError: controller, gains, model and config disagree
+        raise SetupError(EXIT_BAD_INPUT, "bad_core", str(error)) from None
+    return Startup(config, core, Rx, plan, signer, model_bytes)
 
 
-def _open_recorder(config: Any, state_dir: str | os.PathLike[str] | None) -> RecordingWriter:
-    """The recording of this run (config text and model bytes in its header); a relative
-    ``record.directory`` is under ``state_dir``."""
-    from kpiod.config import config_text_and_hash, model_path
+def open_recorder(startup: Startup, state_dir: str | os.PathLike[str] | None) -> RecordingWriter:
+    """The recording of this run: the effective config text and the model bytes in its
+    header; a relative ``record.directory`` is under ``state_dir``."""
+    from kpiod.config import config_text_and_hash
     from kpiod.record.format import RecordingHeader
     from kpiod.record.writer import clock_anchor
 
-    directory = Path(config.record.directory)
+    record = startup.config.record
+    directory = Path(record.directory)
     if not directory.is_absolute() and state_dir is not None:
         directory = Path(state_dir) / directory
     directory.mkdir(parents=True, exist_ok=True)
@@ -519,12 +560,12 @@ def _open_recorder(config: Any, state_dir: str | os.PathLike[str] | None) -> Rec
     header = RecordingHeader(
         wall_ns=wall_ns,
         mono_ns=mono_ns,
-        config_text=config_text_and_hash(config)[0],
-        model_bytes=model_path(config).read_bytes(),
+        config_text=config_text_and_hash(startup.config)[0],
+        model_bytes=startup.model_bytes,
         host=socket.gethostname(),
-        extra={"argv": list(sys.argv)},
+        extra={"argv": list(sys.argv), "signed": startup.signer is not None},
     )
-    return RecordingWriter(directory, header, rotate_bytes=int(config.record.rotate_mb * 1e6))
+    return RecordingWriter(directory, header, rotate_bytes=int(record.rotate_mb * 1e6))
 
 
 def run(
@@ -542,41 +583,43 @@ def run(
     up real time, tick until stopped (0) or faulted (4). Returns the exit code."""
     log = make_logger(stream, log_level)
     try:
-        config, core, rx_type, plan, signer = _load(config_path, state_dir, environ)
+        startup = load(config_path, state_dir, environ)
     except SetupError as error:
         log.error(error.event, error=str(error), config=str(config_path))
         return error.exit_code
     try:
-        links = plan.open()
+        links = startup.links.open()
     except OSError as error:
         log.error("link_setup_failed", error=str(error))
         return EXIT_SETUP_FAILURE
     recorder = None
-    if config.record.enabled:
+    if startup.config.record.enabled:
         try:
-            recorder = _open_recorder(config, state_dir)
+            recorder = open_recorder(startup, state_dir)
         except OSError as error:
             links.close()
-            log.error("recorder_setup_failed", error=str(error), directory=config.record.directory)
+            log.error("recorder_setup_failed", error=str(error))
             return EXIT_SETUP_FAILURE
+    plan = startup.links
     log.info(
         "started",
         config=str(config_path),
         dvl=f"{plan.dvl.kind}:{plan.dvl.address}:{plan.dvl.number}",
-        autopilot=config.autopilot.endpoint,
+        autopilot=startup.config.autopilot.endpoint,
         ctl=str(plan.ctl_path),
         recording=None if recorder is None else str(recorder.path),
-        signing=signer is not None,
+        signing=startup.signer is not None,
+        notes=list(getattr(startup.core, "notes", [])),
     )
     shell = Shell(
-        core,
-        rx_type,
+        startup.core,
+        startup.rx_type,
         links,
         log=log,
-        rate_hz=config.loop.rate_hz,
+        rate_hz=startup.config.loop.rate_hz,
         notifier=SdNotifier(environ),
         recorder=recorder,
-        signer=signer,
+        signer=startup.signer,
     )
     return run_shell(shell, log, rt_priority=rt_priority, cpus=cpus, lock_memory=lock_memory)
 

@@ -92,7 +92,7 @@ class ContractCore:
         if rx.signal == "term":
             self._stop_left -= 1
             tx.done = self._stop_left <= 0
-        self.summary = {"state": [float(tick), 0.5], "command": {"x_n": 1.0}}
+        self.summary = {"tick": float(tick), "y_x": 0.5, "u_req_x": 1.0, "pred_x": 0.25}
         return tx, events
 
 
@@ -309,8 +309,10 @@ def test_rx_from_links_tx_signed_on_the_wire_and_unsigned_in_the_recording(
     recorded_tx = by_channel[Channel.TX_AUTOPILOT][0].payload
     assert recorded_tx[2] == 0 and len(recorded_tx) == len(wire_0) - 13  # unsigned
     assert wire_0[10:-15] == recorded_tx[10:-2]
-    assert [f.payload for f in by_channel[Channel.STATE]] == [[0.0, 0.5], [1.0, 0.5]]
-    assert by_channel[Channel.COMMAND][0].payload == {"x_n": 1.0}
+    states = [f.payload for f in by_channel[Channel.STATE]]
+    assert states == [{"tick": 0.0, "y_x": 0.5}, {"tick": 1.0, "y_x": 0.5}]
+    assert by_channel[Channel.COMMAND][0].payload == {"u_req_x": 1.0}
+    assert by_channel[Channel.CONTROLLER][1].payload == {"pred_x": 0.25}
     assert [f.payload["compute_ns"] for f in by_channel[Channel.TIMING]] == [5 * MS, 5 * MS]
     assert [(f.tick, f.mono_ns, f.seq) for f in by_channel[Channel.TIMING]] == [
         (0, T0_NS, 0),
