@@ -218,16 +218,17 @@ class Core:
         self.counters = {"strangers": 0, "competing_pilot": 0, "ctl_errors": 0,
                          "commands": 0, "setpoints": 0}
         self._strangers_seen: set[tuple[int, int]] = set()
-        self._requests: list[tuple[str, object]] = []  # (engage|disengage, reply target)
+        self._requests: list[tuple[str, object]] = []  # COMMAND_LONGs, answered after safety
 
         # per-tick arrays
         self.u_req = np.zeros(4)
+        """The command asked for this tick (controller or failsafe; N, N·m)."""
         self.u_cmd = np.zeros(4)
+        """u_req after the safety limits, given to the actuator."""
         self.u_applied = np.zeros(4)
         self.sticks = np.zeros(4)
         self.sticks_out = np.zeros(4)
         self.saturated = np.zeros(4, dtype=bool)
-        self._no_saturation = np.zeros(4, dtype=bool)
         self._rc_sticks = np.zeros(4)
         self._rc_force = np.zeros(4)
         self._nothing_valid = np.zeros(8, dtype=bool)
@@ -510,7 +511,8 @@ class Core:
             events.append({"event": "ctl", "tick": tick, "cmd": cmd[:40], "ok": False,
                            "error": str(err)})
             return self._ctl_reply(cmd, rid, False, error=str(err))
-        events.append({"event": "ctl", "tick": tick, "cmd": cmd, "ok": True})
+        if cmd != "status":
+            events.append({"event": "ctl", "tick": tick, "cmd": cmd, "ok": True})
         return self._ctl_reply(cmd, rid, True, **extra)
 
     def _ctl_reply(self, cmd, rid, ok: bool, **fields) -> bytes:
@@ -638,23 +640,20 @@ class Core:
         if controlled:
             if state == State.HOLD:
                 self._mask_unmeasured(u)
-            self.limiter.limit(u, self.u_cmd)
-            self.actuator.apply(self.u_cmd, self.sticks, self.u_applied, self.saturated)
+            np.copyto(self.u_req, u)
         elif state == State.SURFACE:
-            self.limiter.limit(self._surface, self.u_cmd)
+            np.copyto(self.u_req, self._surface)
+        else:
+            self.u_req[:] = 0.0
+        if controlled or state == State.SURFACE:
+            self.limiter.limit(self.u_req, self.u_cmd)
             self.actuator.apply(self.u_cmd, self.sticks, self.u_applied, self.saturated)
-        elif state in ENGAGED:  # HOLD, neutral
-            self.u_cmd[:] = 0.0
-            self.sticks[:] = 0.0
-            self.u_applied[:] = 0.0
-            self.saturated[:] = False
-            self.limiter.follow(self.u_applied)
-        else:  # the pilot's: the predictors are fed what the autopilot reports applied
+        else:  # neutral (HOLD with hold_action "neutral") or the pilot's
             self.u_cmd[:] = 0.0
             self.sticks[:] = 0.0
             self.saturated[:] = False
-            if self._rc.fresh(tick):
-                np.copyto(self.u_applied, self._rc_force)
+            if state not in ENGAGED and self._rc.fresh(tick):
+                np.copyto(self.u_applied, self._rc_force)  # what the autopilot reports applied
             else:
                 self.u_applied[:] = 0.0
             self.limiter.follow(self.u_applied)
@@ -766,7 +765,7 @@ class Core:
                                           ("ref_z", "u_req_z", "u_applied_z", "stick_heave"),
                                           ("ref_psi", "u_req_n", "u_applied_n", "stick_yaw"))):
             s[a] = float(ref[i])
-            s[b] = float(self.u_cmd[i])
+            s[b] = float(self.u_req[i])
             s[c] = float(self.u_applied[i])
             s[d] = float(self.sticks_out[i])
 
