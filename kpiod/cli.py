@@ -13,7 +13,10 @@ import sys
 import kpiod
 
 # subcommand → (module, one-line help); each module defines `add_arguments(parser)` and `run(args)`
-COMMANDS: dict[str, tuple[str, str]] = {}
+COMMANDS: dict[str, tuple[str, str]] = {
+    "bench": ("kpiod.commands.bench", "measure controller step time, allocation and fit time"),
+    "fit": ("kpiod.commands.fit", "fit the Koopman model from teleop data, print Table 1, design gains"),
+}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -64,8 +64,9 @@ def alpha_search(ext: ExtendedModel, K0: np.ndarray, h: int,
         K[n_z:] *= ad
         return link_radius(ext.A, K @ ext.C, h)
 
-    grid_z = np.geomspace(1e-3, 1.0, 13) * alpha_max[0]
-    grid_d = np.geomspace(1e-4, 1.0, 13) * alpha_max[1] if ext.integral else np.ones(1)
+    points = 13 if h <= 13 else 6  # long links: each companion eigensolve is (h+1)·n_e wide
+    grid_z = np.geomspace(1e-3, 1.0, points) * alpha_max[0]
+    grid_d = np.geomspace(1e-4, 1.0, points) * alpha_max[1] if ext.integral else np.ones(1)
     best = min((radius(az, ad), az, ad) for az in grid_z for ad in grid_d)
     step = (grid_z[1] / grid_z[0]) ** 0.5
     for _ in range(4):  # local refinement around the best grid point

@@ -1,0 +1,1 @@
+"""kpiod subcommands: one module per job (add_arguments, run)."""

@@ -1,0 +1,174 @@
+"""`kpiod bench [--json]` — controller step time, allocation and EDMD fit time, measured.
+
+Step time p50/p99/max (µs) of `Controller.step` + `commit` for each controller, and for the
+chains at n ∈ {1, 2, 5, 10, 25, 50} with τ = 50 ticks, at the paper's sizes (N = 10: 2 RBFs,
+q = 8, m = 4); numpy bytes allocated per step (tracemalloc's numpy domain); the EDMD fit time on
+88,000 samples; and, in the same run, a naive reference chain (one matvec per link, fresh arrays
+each step) with the ratio. Timings are wall-clock on a shared machine: compare ratios within a run.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import tracemalloc
+
+import numpy as np
+
+from kpiod import DT_S
+
+TAU = 50
+N_VALUES = (1, 2, 5, 10, 25, 50)
+STEPS = 2000
+ALL_VALID = np.ones(8, dtype=bool)
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--steps", type=int, default=STEPS, help="timed steps per case")
+
+
+def paper_sized_model():
+    """A KoopmanModel with the paper's sizes: ψᵛ = [u, v, w, r, φ₁, φ₂] (N = 10)."""
+    from kpiod.model.koopman import KoopmanModel
+    from kpiod.model.observables import Observables
+
+    rng = np.random.default_rng(0)
+    obs = Observables(np.zeros(4), np.full(4, 0.4), rng.normal(size=(2, 4)), 1.5)
+    A_v = 0.9 * np.eye(6) + 0.01 * rng.normal(size=(6, 6))
+    B_v = 0.002 * rng.normal(size=(6, 4))
+    return KoopmanModel(DT_S, obs, A_v, B_v, np.zeros(6))
+
+
+def controllers(model, tau=TAU):
+    """(label, n, Controller) for every benchmarked case; gains are small stable constants
+    (timing does not depend on their values)."""
+    from kpiod.control.cascade import Cascade, CascadeGains
+    from kpiod.control.chain import ChainPredictor
+    from kpiod.control.controller import Controller
+    from kpiod.control.exact import ExactPredictor
+    from kpiod.control.measured import MeasuredState
+
+    N = 4 + model.observables.size
+    cases = []
+    for name, integral in (("kpio", True), ("kpo", False)):
+        n_e = N + (8 if integral else 0)
+        K = np.zeros((n_e, 8))
+        K[:8, :8] = 0.01 * np.eye(8)
+        for n in N_VALUES:
+            pred = ChainPredictor(model, K, tau, n, integral=integral, relift=True)
+            cases.append((name, n, Controller(name, pred, Cascade(CascadeGains(), DT_S), tau, n)))
+    K = np.zeros((N + 8, 8))
+    K[:8, :8] = 0.3 * np.eye(8)
+    cases.append(("kpio-exact", 1, Controller("kpio-exact", ExactPredictor(model, K, tau),
+                                              Cascade(CascadeGains(), DT_S), tau, 1)))
+    cases.append(("pid", 1, Controller("pid", MeasuredState(), Cascade(CascadeGains(), DT_S), tau, 1)))
+    return cases
+
+
+def drive(controller, steps: int, record=None) -> None:
+    """Run the controller's step + commit on a slowly varying measurement."""
+    y = np.zeros(8)
+    ref = np.array([1.0, 0.5, 2.0, 0.3])
+    sat = np.zeros(4, dtype=bool)
+    for k in range(steps):
+        y[0] = 0.001 * k
+        y[4] = 0.01
+        t0 = time.perf_counter_ns()
+        u = controller.step(y, ALL_VALID, ref, True)
+        controller.commit(u, sat)
+        if record is not None:
+            record[k] = time.perf_counter_ns() - t0
+
+
+def numpy_bytes_per_step(controller, steps: int = 10_000) -> tuple[float, int]:
+    """(numpy bytes allocated and kept per step, net numpy bytes) over `steps` after warm-up.
+
+    tracemalloc's numpy domain sees numpy data buffers; buffers numpy serves from its small-block
+    cache are invisible to it, so the allocation-free code paths are also checked by the model
+    and control tests with arrays large enough to bypass that cache."""
+    drive(controller, 200)
+    tracemalloc.start()
+    snap0 = tracemalloc.take_snapshot()
+    drive(controller, steps)
+    snap1 = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    flt = [tracemalloc.DomainFilter(True, np.lib.tracemalloc_domain)]
+    stats = snap1.filter_traces(flt).compare_to(snap0.filter_traces(flt), "filename")
+    allocated = sum(max(s.size_diff, 0) for s in stats)
+    net = sum(s.size_diff for s in stats)
+    return allocated / steps, net
+
+
+class NaiveChain:
+    """The reference: eq. 20 written directly, one matvec per link, new arrays every step."""
+
+    def __init__(self, model, n: int, tau: int = TAU):
+        self.model, self.n, self.h = model, n, tau // n
+        N = 4 + model.observables.size
+        self.A = np.eye(N + 8)
+        self.A[:N, :N] = model.A_full(0.0, np.zeros((N, N)))
+        self.A[:8, N:] = np.eye(8)
+        self.B = np.zeros((N + 8, 4))
+        self.B[:N] = model.B_full
+        self.K = np.zeros((N + 8, 8))
+        self.K[:8] = 0.01 * np.eye(8)
+        self.w = [np.zeros(N + 8) for _ in range(n)]
+        self.hist = [[np.zeros(N + 8) for _ in range(self.h + 1)] for _ in range(n)]
+        self.u = [np.zeros(4) for _ in range(tau + 1)]
+
+    def step(self, y, u):
+        self.u = [u.copy()] + self.u[:-1]
+        new = []
+        for i in range(self.n):
+            ref = y if i == 0 else self.w[i - 1][:8]
+            innov = self.hist[i][-1][:8] - ref
+            new.append(self.A @ self.w[i] + self.B @ self.u[(self.n - 1 - i) * self.h]
+                       - self.K @ innov)
+        for i in range(self.n):
+            self.hist[i] = [new[i].copy()] + self.hist[i][:-1]
+        self.w = new
+
+
+def percentiles(ns: np.ndarray) -> dict:
+    us = ns / 1000.0
+    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
+            "max": float(us.max())}
+
+
+def run(args) -> int:
+    from kpiod.model.fit import bench_fit_88k
+
+    model = paper_sized_model()
+    result = {"step_us": {}, "naive_step_us": {}, "numpy_bytes_per_step": {}, "ratio_naive_over_kpio": {}}
+    times = np.zeros(args.steps, dtype=np.int64)
+    for name, n, ctl in controllers(model):
+        drive(ctl, 200)
+        drive(ctl, args.steps, times)
+        result["step_us"].setdefault(name, {})[str(n)] = percentiles(times)
+        if name in ("kpio", "kpo") and n not in (10,):
+            continue
+        result["numpy_bytes_per_step"][name] = numpy_bytes_per_step(ctl, 2000)[0]
+    y, u = np.zeros(8), np.zeros(4)
+    for n in N_VALUES:
+        naive = NaiveChain(model, n)
+        for k in range(args.steps):
+            t0 = time.perf_counter_ns()
+            naive.step(y, u)
+            times[k] = time.perf_counter_ns() - t0
+        result["naive_step_us"][str(n)] = percentiles(times)
+        result["ratio_naive_over_kpio"][str(n)] = (result["naive_step_us"][str(n)]["p50"]
+                                                   / result["step_us"]["kpio"][str(n)]["p50"])
+    result["fit_s_88k"] = bench_fit_88k()
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for name, by_n in result["step_us"].items():
+            for n, p in by_n.items():
+                print(f"{name:<11} n={n:<3} p50 {p['p50']:8.1f} µs  p99 {p['p99']:8.1f}  max {p['max']:8.1f}")
+        for n, p in result["naive_step_us"].items():
+            ratio = result["ratio_naive_over_kpio"][n]
+            print(f"naive chain n={n:<3} p50 {p['p50']:8.1f} µs  ({ratio:.1f}× kpio)")
+        print("numpy bytes per step:", result["numpy_bytes_per_step"])
+        print(f"EDMD fit, 88,000 samples: {result['fit_s_88k']:.3f} s")
+    return 0
