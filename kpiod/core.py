@@ -270,7 +270,7 @@ class Core:
         if rx.signal == "term" and not self._stopping:
             self._stopping = True
             events.append({"event": "shutdown", "tick": tick})
-            self._disengage(tick, "shutdown", events)
+            self.safety.disengage(tick, "shutdown", events)
             self.overrides.restart()
         for data in rx.dvl:
             self._dvl(tick, data, events)
@@ -295,7 +295,7 @@ class Core:
             self._command_request(tick, request, reply, tx, events)
         self._requests.clear()
         for line in rx.ctl:
-            tx.ctl.append(self._ctl(tick, line, tx, events))
+            tx.ctl.append(self._ctl(tick, line, events))
 
         self._control(tick, events)
         self._output(tick, tx, events)
@@ -472,9 +472,6 @@ class Core:
             self.controller.engage(self.u_applied)
         return reason
 
-    def _disengage(self, tick: int, reason: str, events: list) -> None:
-        self.safety.disengage(tick, reason, events)
-
     def _command_request(self, tick: int, request: str, reply, tx: Tx, events: list) -> None:
         self.counters["commands"] += 1
         if request == "unsupported":
@@ -487,7 +484,7 @@ class Core:
             command = mavlink2.MAV_CMD_USER_1
         else:
             reason = None
-            self._disengage(tick, "operator", events)
+            self.safety.disengage(tick, "operator", events)
             command = mavlink2.MAV_CMD_USER_2
         result = mavlink2.MAV_RESULT_ACCEPTED if reason is None else \
             mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
@@ -497,7 +494,7 @@ class Core:
         tx.autopilot.append(self.codec.command_ack(command, result, *reply))
 
     # --- the control socket ---------------------------------------------------------------------
-    def _ctl(self, tick: int, line: bytes, tx: Tx, events: list) -> bytes:
+    def _ctl(self, tick: int, line: bytes, events: list) -> bytes:
         try:
             request = json.loads(line)
         except (ValueError, RecursionError) as err:
@@ -532,7 +529,7 @@ class Core:
                 raise CtlError(f"engage refused: {reason}")
             return {"state": self.safety.state.value}
         if cmd == "disengage":
-            self._disengage(tick, "operator", events)
+            self.safety.disengage(tick, "operator", events)
             return {"state": self.safety.state.value}
         if cmd == "hold":
             self.setpoint.hold(self.estimator.y[0:4])
