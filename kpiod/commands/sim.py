@@ -1,0 +1,164 @@
+"""`kpiod sim`: run a scenario file's closed-loop tests on the simulated Heavy and score them.
+
+    kpiod sim --scenario FILE [--controller NAME] [--model FILE] [--json] [--plot DIR] [--seed S]
+
+Prints one line per task (or, with --json, one JSON object: scenario, controller, tasks with
+their design §9 metrics, prediction RMSE and failsafe, and a summary whose means are over the
+successful tasks). Progress goes to stderr every few seconds of wall time. `--plot DIR` writes
+per task the errors against time and the trajectory as PNG (matplotlib, imported only then).
+
+Exit codes: 0 when every task ran (whether or not it succeeded), 2 for a bad scenario file
+(the message names the file and the key), a model file that cannot be used, or a controller
+that cannot be built.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from kpiod import DT_S
+from kpiod.config import PACKAGED_MODEL
+from kpiod.control.controller import ControllerBuildError
+from kpiod.model.modelfile import ModelFileError, load_model
+from kpiod.sim.closed_loop import TaskResult, run_task, scenario_report
+from kpiod.sim.scenario import CONTROLLER_KINDS, ScenarioError, load_scenario
+
+MODEL_FREE = ("pid", "oracle")
+PROGRESS_EVERY_S = 5.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", required=True, type=Path, help="scenario TOML file")
+    parser.add_argument("--controller", choices=CONTROLLER_KINDS,
+                        help="override the scenario's [controller] kind")
+    parser.add_argument("--model", type=Path, default=None,
+                        help=f"model file (default: the packaged {PACKAGED_MODEL.name})")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--plot", type=Path, metavar="DIR", help="write PNG plots into DIR")
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+
+
+class _Progress:
+    """Prints `task: 40 % (80 s simulated, 12.3× real time)` to stderr at most every 5 s."""
+
+    def __init__(self) -> None:
+        self._last = time.monotonic()
+
+    def __call__(self, task: str, fraction: float, sim_s: float, wall_s: float) -> None:
+        now = time.monotonic()
+        if now - self._last >= PROGRESS_EVERY_S:
+            self._last = now
+            print(f"{task}: {100 * min(fraction, 1.0):.0f} % ({sim_s:.0f} s simulated, "
+                  f"{sim_s / max(wall_s, 1e-9):.1f}× real time)", file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.controller:
+            scenario = scenario.with_controller(args.controller)
+        if args.seed is not None:
+            if args.seed < 0:
+                raise ScenarioError(f"{args.scenario}: --seed: {args.seed} is below 0")
+            scenario = replace(scenario, seed=args.seed)
+        model_file = None
+        if scenario.controller.kind not in MODEL_FREE:
+            model_file = load_model(args.model or PACKAGED_MODEL, DT_S)
+        progress = _Progress()
+        results = [run_task(scenario, i, model_file, progress)
+                   for i in range(len(scenario.tasks))]
+    except (ScenarioError, ModelFileError, ControllerBuildError, OSError) as exc:
+        print(f"kpiod sim: {exc}", file=sys.stderr)
+        return 2
+    report = scenario_report(scenario, results)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        _print_table(report)
+    if args.plot:
+        args.plot.mkdir(parents=True, exist_ok=True)
+        for result in results:
+            plot_task(result, args.plot / f"{scenario.name}-{scenario.controller.kind}-"
+                                          f"{result.task.name}")
+    return 0
+
+
+def _fmt(value, spec: str) -> str:
+    return "—" if value is None else format(value, spec)
+
+
+def _print_table(report: dict) -> None:
+    print(f"scenario {report['scenario']}, controller {report['controller']}")
+    print(f"{'task':<12} {'ok':<3} {'NRMSE':>7} {'SSE':>8} {'RT s':>6} {'OS %':>6}  failsafe")
+    for t in report["tasks"]:
+        ok = t["success"]
+        print(f"{t['name']:<12} {'yes' if ok else 'no':<3}"
+              f" {_fmt(t['nrmse'] if ok else None, '7.4f')}"
+              f" {_fmt(t['sse'] if ok else None, '8.5f')}"
+              f" {_fmt(t['rise_time_s'] if ok else None, '6.2f')}"
+              f" {_fmt(t['overshoot_pct'] if ok else None, '6.2f')}"
+              f"  {t['failsafe'] or ('diverged' if t['diverged'] else '')}")
+    s = report["summary"]
+    print(f"success {100 * s['success_rate']:.0f} %, means over successful tasks: NRMSE "
+          f"{_fmt(s['nrmse_mean'], '.4f')}, SSE {_fmt(s['sse_mean'], '.5f')}, RT "
+          f"{_fmt(s['rise_time_s_mean'], '.2f')} s, OS {_fmt(s['overshoot_pct_mean'], '.2f')} %; "
+          f"sim speed {_fmt(s['sim_speed'], '.1f')}× real time")
+
+
+def plot_task(result: TaskResult, stem: Path) -> list[Path]:
+    """`<stem>-errors.png` (pose errors against time, as the paper's Figs 3–11) and
+    `<stem>-trajectory.png` (x–y track and depth); returns the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from kpiod.sim.metrics import pose_error
+
+    tr, w = result.trace, result.window
+    t = tr.t[w] - (result.step_tick or 0) * DT_S
+    e = pose_error(tr.ref[w], tr.truth[w, :4])
+    title = f"{result.task.name} — {result.controller}" + ("" if result.success else " (failed)")
+    fig, (ax_lin, ax_yaw) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for i, name in enumerate(("x", "y", "z")):
+        ax_lin.plot(t, e[:, i], label=f"e_{name}")
+    ax_lin.set_ylabel("error (m)")
+    ax_lin.legend(loc="upper right")
+    ax_yaw.plot(t, e[:, 3], color="tab:red", label="e_ψ")
+    ax_yaw.set_ylabel("error (rad)")
+    ax_yaw.set_xlabel("time since the step (s)")
+    ax_yaw.legend(loc="upper right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    paths = [stem.with_name(stem.name + "-errors.png")]
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+
+    fig, (ax_xy, ax_z) = plt.subplots(1, 2, figsize=(9, 4))
+    ax_xy.plot(tr.truth[w, 1], tr.truth[w, 0], label="true")
+    ax_xy.plot(tr.ref[w, 1], tr.ref[w, 0], "--", label="reference")
+    task = result.task
+    marks = [task.goal] if task.goal is not None else list(task.waypoints)
+    ax_xy.plot([m[1] for m in marks], [m[0] for m in marks], "o", color="tab:orange",
+               label="goal" if task.goal is not None else "checkpoints")
+    ax_xy.set_xlabel("y east (m)")
+    ax_xy.set_ylabel("x north (m)")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.legend(loc="best")
+    ax_z.plot(t, tr.truth[w, 2], label="true")
+    ax_z.plot(t, tr.ref[w, 2], "--", label="reference")
+    ax_z.invert_yaxis()
+    ax_z.set_xlabel("time since the step (s)")
+    ax_z.set_ylabel("depth z (m)")
+    ax_z.legend(loc="best")
+    fig.suptitle(title)
+    fig.tight_layout()
+    paths.append(stem.with_name(stem.name + "-trajectory.png"))
+    fig.savefig(paths[1], dpi=110)
+    plt.close(fig)
+    return paths
