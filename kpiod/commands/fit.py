@@ -20,8 +20,8 @@ import sys
 from kpiod import DT_S
 
 HYDRO = ("|u|u", "|v|v", "|w|w", "|r|r", "uv", "ur", "vr")
-DESIGN_H = (1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 13, 25, 50)
-"""Link lengths designed (ticks): every divisor-based n for τ from 35 to 65 ticks has one."""
+DESIGN_H = (1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 13)
+"""Link lengths designed (ticks): every τ from 35 to 65 ticks has a divisor among them."""
 DOF = ("u", "v", "w", "r")
 
 
@@ -70,6 +70,7 @@ def run(args) -> int:
         "fossen_linearised": open_loop_rmse(fossen, hold, relift=False).tolist(),
     }
     model.metadata["table1_open_loop_rmse"] = table
+    model.metadata["training_source"] = "sim" if args.generate else "data"
     arrays, designs = {}, {}
     if not args.no_design:
         for name, hs in (("kpio-exact", (0,)), ("kpo", DESIGN_H), ("kpio", DESIGN_H)):

@@ -96,18 +96,24 @@ def design_key(name: str, h: int) -> str:
     return f"{name}/h{h}"
 
 
+PREFERRED_LINK_TICKS = 5
+"""h* for the automatic n: long chains (n ≥ 25) amplify transients link to link by orders of
+magnitude and a single long link (n = 1) is slow (docs/control.md); h = 5 ticks (0.2 s) balances."""
+
+
 def choose_n(name: str, tau_ticks: int, designs: dict) -> int:
-    """The automatic rule: among n with τ/n whole and a stored design for h = τ/n, take the one
-    whose link is fastest (smallest companion radius); ties go to the smaller n."""
+    """The automatic rule: among n with τ/n whole, a stored design for h = τ/n and a stable link,
+    take the one whose h is closest to PREFERRED_LINK_TICKS; ties go to the smaller radius."""
     best = None
     for n in range(1, tau_ticks + 1):
         if tau_ticks % n:
             continue
         meta = designs.get(design_key(name, tau_ticks // n))
-        if meta is None:
+        if meta is None or not meta["radius"] < 1.0:
             continue
-        if best is None or meta["radius"] < best[1] - 1e-12:
-            best = (n, meta["radius"])
+        rank = (abs(tau_ticks // n - PREFERRED_LINK_TICKS), meta["radius"])
+        if best is None or rank < best[1]:
+            best = (n, rank)
     if best is None:
         raise ControllerBuildError(
             f"{name}: no stored gain design for any h = τ/n with τ = {tau_ticks} ticks; "

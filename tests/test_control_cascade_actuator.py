@@ -1,0 +1,173 @@
+"""The cascade (eq. 25 with its saturations), the actuator stage, and allocation-free steps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kpiod.commands.bench import controllers, numpy_bytes_per_step, paper_sized_model
+from kpiod.control.actuator import RcActuator
+from kpiod.control.cascade import Cascade, CascadeGains
+from kpiod.control.chain import ChainPredictor
+from kpiod.control.controller import Controller
+from kpiod.control.measured import MeasuredState
+from kpiod.vehicle import ALLOCATION, T200, ardusub_mix
+
+DT = 0.04
+NO_SAT = np.zeros(4, dtype=bool)
+
+
+def test_cascade_equals_positional_pd_pid_when_nothing_saturates():
+    g = CascadeGains(kp_pos=(0.3, 0.4, 0.2, 0.5), kd_pos=(0.1, 0.2, 0.05, 0.1),
+                     kp_vel=(100, 90, 80, 10), ki_vel=(30, 20, 10, 2), kd_vel=(1.0, 0.5, 0.2, 0.1),
+                     speed_max=(50, 50, 50, 50), command_max=(1e6,) * 4, rate_max=(1e9,) * 4)
+    cascade = Cascade(g, DT)
+    rng = np.random.default_rng(3)
+    ys = np.cumsum(rng.normal(0, 0.01, (300, 8)), axis=0)
+    ref = np.array([1.0, -0.5, 2.0, 0.3])
+    out = np.zeros(4)
+    integral = np.zeros(4)
+    for k, y in enumerate(ys):
+        cascade.step(ref, y, out)
+        cascade.commit(out, NO_SAT)
+        prev = ys[k - 1] if k else y
+        c, s = math.cos(y[3]), math.sin(y[3])
+        e = ref - y[:4]
+        uw = np.array(g.kp_pos) * e - np.array(g.kd_pos) * (y[:4] - prev[:4]) / DT
+        ub = np.array([c * uw[0] + s * uw[1], -s * uw[0] + c * uw[1], uw[2], uw[3]])
+        ev = ub - y[4:]
+        integral += np.array(g.ki_vel) * DT * ev
+        expected = (np.array(g.kp_vel) * ev + integral
+                    - np.array(g.kd_vel) * (y[4:] - prev[4:]) / DT)
+        if k == 0:
+            offset = out - expected  # the incremental form starts bumpless from u[−1] = 0
+        np.testing.assert_allclose(out, expected + offset, rtol=1e-12, atol=1e-9)
+
+
+def simulate_step(target, cascade_step, ticks=3000):
+    """A 1-D vehicle (mass 20 kg, damping 40 N·s/m) driven by the surge axis of a cascade."""
+    x = v = 0.0
+    for _ in range(ticks):
+        u = cascade_step(np.array([x, 0, 0, 0, v, 0, 0, 0]))
+        v += DT * (u - 40.0 * v) / 20.0
+        x += DT * v
+    return x
+
+
+def test_saturated_outer_loop_still_reaches_a_large_step():
+    g = CascadeGains(speed_max=(0.3, 0.3, 0.3, 0.3))
+    cascade, out = Cascade(g, DT), np.zeros(4)
+    ref = np.array([4.0, 0, 0, 0])
+
+    def positional(y):
+        cascade.step(ref, y, out)
+        cascade.commit(out, NO_SAT)
+        return out[0]
+
+    assert simulate_step(4.0, positional) == pytest.approx(4.0, abs=0.02)
+
+    # the stored-clamp incremental PD of eq. 25 (what design §4 warns against) stalls short
+    state = {"uw": 0.0, "e1": None, "e2": None, "u": 0.0, "ev1": 0.0}
+
+    def incremental(y):
+        e = 4.0 - y[0]
+        e1 = e if state["e1"] is None else state["e1"]
+        e2 = e1 if state["e2"] is None else state["e2"]
+        kp, kd = g.kp_pos[0], g.kd_pos[0]
+        uw = state["uw"] + (kp + kd / DT) * e - (kp + 2 * kd / DT) * e1 + kd / DT * e2
+        uw = min(max(uw, -0.3), 0.3)
+        state.update(uw=uw, e1=e, e2=e1)
+        ev = uw - y[4]
+        u = state["u"] + g.kp_vel[0] * (ev - state["ev1"]) + g.ki_vel[0] * DT * ev
+        state.update(u=u, ev1=ev)
+        return u
+
+    assert simulate_step(4.0, incremental) < 3.0
+
+
+def test_inner_command_leaves_the_limit_soon_after_a_long_saturation():
+    g = CascadeGains(command_max=(20.0, 20, 20, 20))
+    cascade, out = Cascade(g, DT), np.zeros(4)
+    y = np.zeros(8)
+    for _ in range(2000):  # 80 s pinned at the limit: vehicle stuck, large error
+        cascade.step(np.array([10.0, 0, 0, 0]), y, out)
+        sat = np.array([abs(out[0]) >= 20.0, False, False, False])
+        cascade.commit(out, sat)
+    assert out[0] == pytest.approx(20.0)
+    y[0] = 10.5  # now past the target: the command must reverse within a few ticks
+    ticks_at_limit = 0
+    while ticks_at_limit < 100:
+        cascade.step(np.array([10.0, 0, 0, 0]), y, out)
+        cascade.commit(out, NO_SAT)
+        if out[0] < 20.0 - 1e-9:
+            break
+        ticks_at_limit += 1
+    assert ticks_at_limit <= 4
+
+
+def test_speed_limit_applies_to_the_body_frame_vector():
+    g = CascadeGains(speed_max=(0.5, 0.5, 0.4, 0.6), kd_pos=(0, 0, 0, 0))
+    cascade, out = Cascade(g, DT), np.zeros(4)
+    cascade.step(np.array([100.0, 100.0, 0, 0]), np.zeros(8), out)
+    assert math.hypot(*cascade.velocity_ref[:2]) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("mode", ["manual", "stabilize"])
+def test_actuator_forward_model_reproduces_ardusub_mixing_for_every_unit_command(mode):
+    act = RcActuator(mode)
+    t200 = T200(16.0)
+    out = np.zeros(4)
+    for axis in range(4):
+        for sign in (-1.0, 1.0):
+            sticks = np.zeros(4)
+            sticks[axis] = sign
+            act.force_from_sticks(sticks, out)
+            fwd, lat, thr, yaw = sticks
+            motors = ardusub_mix(0, 0, yaw if mode == "manual" else 0.0, thr, fwd, lat)
+            tau = ALLOCATION @ t200.thrust(1500 + 400 * motors)
+            expected = tau[[0, 1, 2, 5]]
+            if mode == "stabilize":
+                expected[3] = sign * act.yaw_torque_max if axis == 3 else 0.0
+            np.testing.assert_allclose(out, expected, atol=1e-9)
+
+
+def test_actuator_flags_saturation_when_the_horizontal_group_is_scaled():
+    act = RcActuator("manual")
+    sticks, applied, sat = np.zeros(4), np.zeros(4), np.zeros(4, dtype=bool)
+    act.apply(np.array([60.0, 0, 0, 0]), sticks, applied, sat)
+    assert not sat.any() and applied[0] == pytest.approx(60.0, rel=0.03)
+    act.apply(np.array([120.0, 0, 0, 30.0]), sticks, applied, sat)
+    assert sat[0] and sat[3]
+    assert applied[0] < 120.0
+    group = max(abs(sticks[3] * f + sticks[0] * g) for f, g in ((1, -1), (-1, -1), (-1, 1), (1, 1)))
+    assert group <= 1.0 + 1e-9  # pre-scaled exactly as ArduSub would scale it
+
+
+def test_predictors_propagate_the_applied_command_not_the_request():
+    model = paper_sized_model()
+    K = np.zeros((4 + model.observables.size + 8, 8))
+    pred = ChainPredictor(model, K, 50, 5)
+    ctl = Controller("kpio", pred, Cascade(CascadeGains(), DT), 50, 5)
+    ctl.reset(np.zeros(8))
+    u_req = ctl.step(np.zeros(8), np.ones(8, bool), np.array([5.0, 0, 0, 0]), True).copy()
+    applied = np.array([1.0, 2.0, 3.0, 4.0])
+    ctl.commit(applied, NO_SAT)
+    np.testing.assert_array_equal(pred.commands.ago(0), applied)
+    assert not np.array_equal(u_req, applied)
+
+
+@pytest.mark.parametrize("case", range(len(controllers(paper_sized_model()))))
+def test_controller_step_allocates_no_numpy_memory(case):
+    name, n, ctl = controllers(paper_sized_model())[case]
+    per_step, net = numpy_bytes_per_step(ctl, 10_000 if name in ("pid", "kpo") else 3000)
+    assert per_step == 0.0, f"{name} n={n}: {per_step} numpy bytes per step"
+    assert net <= 0
+
+
+def test_measured_state_unwraps_yaw():
+    m = MeasuredState()
+    m.reset(np.array([0, 0, 0, math.pi - 0.01, 0, 0, 0, 0]))
+    m.observe(np.array([0, 0, 0, -math.pi + 0.01, 0, 0, 0, 0]), np.ones(8, bool))
+    assert m.prediction[3] == pytest.approx(math.pi + 0.01)
