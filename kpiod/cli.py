@@ -15,6 +15,8 @@ import kpiod
 # subcommand → (module, one-line help); each module defines `add_arguments(parser)` and `run(args)`
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("kpiod.commands.bench", "measure controller step time, allocation and fit time"),
+    "run": ("kpiod.commands.run", "run the daemon (exit 0 clean stop, 2 bad config or model)"),
+    "sim": ("kpiod.commands.sim", "closed-loop simulation of a scenario file, with design §9 metrics"),
     "fit": ("kpiod.commands.fit", "fit the Koopman model from teleop data, print Table 1, design gains"),
 }
 
