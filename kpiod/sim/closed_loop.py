@@ -311,7 +311,8 @@ def _check(task: Task, scenario: Scenario, y_true, ref, u_req, valid, engaged: b
     else:
         invalid_since = None
     distance = math.dist(y_true[:3], ref[:3])
-    diverged = engaged and (distance > divergence_m or abs(y_true[7]) > DIVERGENCE_YAW_RATE_RPS)
+    yaw_rate = abs(float(y_true[7]))
+    diverged = engaged and (distance > divergence_m or yaw_rate > DIVERGENCE_YAW_RATE_RPS)
     return None, diverged, invalid_since
 
 

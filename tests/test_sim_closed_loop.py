@@ -1,0 +1,97 @@
+"""The closed loop: deterministic for a seed, the oracle sees exactly the state τ ahead, the
+loop closes on the measurement, aborts are reported; and (slow) the shipped model's `kpio`
+solves the paper's Table-2 tasks."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kpiod import DT_S
+from kpiod.sim.closed_loop import run_task, scenario_report
+from kpiod.sim.scenario import load_scenario, parse_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+SHIPPED_MODEL = REPO / "kpiod" / "data" / "default_model.npz"
+
+SHORT = """
+name = "short"
+seed = 4
+[plant]
+delay_s = {delay}
+[controller]
+kind = "{kind}"
+[[task]]
+name = "step"
+start = [0.0, 0.0, 3.0, 0.0]
+goal = [{x}, 0.0, 3.0, 0.0]
+settle_s = 0.5
+duration_s = {duration}
+"""
+
+
+def short(kind="pid", delay=2.0, x=0.5, duration=4.0):
+    return parse_scenario(SHORT.format(kind=kind, delay=delay, x=x, duration=duration))
+
+
+def test_a_seed_gives_the_same_run_bit_for_bit_and_another_seed_does_not():
+    scenario = short("pid")
+    a, b = run_task(scenario, 0), run_task(scenario, 0)
+    n = a.trace.ticks
+    assert n == b.trace.ticks and n > 100
+    for name in ("truth", "measured", "prediction", "requested", "applied"):
+        assert np.array_equal(getattr(a.trace, name)[:n], getattr(b.trace, name)[:n]), name
+    c = run_task(replace(scenario, seed=5), 0)
+    assert not np.array_equal(a.trace.measured[:n], c.trace.measured[:n])
+
+
+def test_the_oracle_predicts_the_true_state_tau_ahead_exactly():
+    result = run_task(short("oracle", duration=6.0), 0)
+    assert result.prediction_rmse is not None
+    assert all(v == 0.0 for v in result.prediction_rmse.values())
+    pid = run_task(short("pid", duration=6.0), 0)  # no prediction: the error of waiting τ
+    assert pid.prediction_rmse["x"] > 0.01
+
+
+def test_the_loop_closes_on_the_measurement_without_delay():
+    result = run_task(short("pid", delay=0.0, x=1.0, duration=40.0), 0)
+    assert result.failsafe is None and not result.diverged
+    assert result.success, result.metrics
+    assert 3.0 < result.metrics.rise_time_s < 20.0
+    engaged = np.flatnonzero(result.trace.engaged)
+    assert engaged[0] < round(1.0 / DT_S)  # engaged within a second of valid data
+
+
+def test_the_report_is_json_with_the_documented_fields():
+    scenario = short("pid")
+    report = scenario_report(scenario, [run_task(scenario, 0)])
+    text = json.dumps(report)
+    task = json.loads(text)["tasks"][0]
+    assert set(task) >= {"name", "success", "nrmse", "sse", "rise_time_s", "overshoot_pct",
+                         "max_abs_command", "failsafe", "prediction_rmse"}
+    assert set(report["summary"]) >= {"success_rate", "nrmse_mean", "sse_mean",
+                                      "rise_time_s_mean", "overshoot_pct_mean"}
+
+
+def test_a_start_on_the_floor_is_an_abort_not_a_crash():
+    scenario = parse_scenario(SHORT.format(kind="pid", delay=0.0, x=0.0, duration=4.0)
+                              .replace("[0.0, 0.0, 3.0, 0.0]", "[0.0, 0.0, 9.8, 0.0]"))
+    result = run_task(scenario, 0)
+    assert result.failsafe == "floor" and not result.success and result.metrics is None
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SHIPPED_MODEL.exists(),
+                    reason="kpiod/data/default_model.npz is not built yet (make model)")
+@pytest.mark.parametrize("index", range(4))
+def test_shipped_kpio_solves_the_paper_table2_tasks(index):
+    from kpiod.model.modelfile import load_model
+
+    scenario = load_scenario(REPO / "scenarios" / "paper_table2.toml").with_controller("kpio")
+    result = run_task(scenario, index, load_model(SHIPPED_MODEL, DT_S))
+    assert result.failsafe is None and not result.diverged, result.task.name
+    assert result.success, (result.task.name, result.metrics)
