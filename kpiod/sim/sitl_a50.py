@@ -7,7 +7,7 @@ semantics, the ping queue and the conversion of the vehicle's sensor events
 - `A50TcpServer`: the JSON protocol on TCP (default port 16171, or ephemeral with port 0). Every
   connected client receives each velocity report (at the simulated DVL's own rate, as the
   sensor events arrive) and each dead-reckoning report (5 Hz), compact JSON + CRLF; commands are
-  JSON objects with or without a terminator (WL-CPP sends none) and are answered on the
+  JSON objects with or without a terminator (WL-CPP sends none) and are answered at once on the
   connection that asked.
 - `A50SerialPty`: the serial protocol on a pseudo-terminal (`os.openpty()`; the daemon opens
   `path`): wrz + four wru per velocity update, wrp at 5 Hz, every sentence with its CRC-8; the
@@ -348,6 +348,7 @@ class A50TcpServer:
             self._deferred.append((self.t + result.delay_s, client, line))
         else:
             client.outbuf += line
+            self._flush(client)
 
     def send(self, records: list[DvlVelocity | DvlPosition], t: float) -> None:
         """Queue this tick's reports for every client, answer due commands, and flush (sim time
