@@ -9,12 +9,13 @@ once, then each 25 Hz tick k
     sticks → PWM (ch1/ch2 1500, ch3 heave, ch4 yaw, ch5 surge, ch6 sway) → vehicle.step_tick
     controller.commit(u_applied, saturated)
 
-The controller engages at the first tick at which every measured component is valid (reset at
-that measurement, holding the start pose), and the set-point steps to the goal (or the mission
-starts) `settle_s` later; the test window of `duration_s` starts at that step. The set-point
-source is the daemon's (`kpiod/setpoint.py`): a step to the goal, or the waypoints in order,
-each accepted within `accept_radius_m` (and 0.1 rad of heading) of the measured pose and held
-for `hold_s`.
+As the daemon does (`kpiod/core.py`), the predictors are reset at the first tick at which every
+measured component is valid and run disengaged (fed the neutral command applied) until their
+history is full, τ ticks later; the controller then engages holding the start pose, and the set-
+point steps to the goal (or the mission starts) `settle_s` later; the test window of
+`duration_s` starts at that step. The set-point source is the daemon's (`kpiod/setpoint.py`): a
+step to the goal, or the waypoints in order, each accepted within `accept_radius_m` (and 0.1 rad
+of heading) of the measured pose and held for `hold_s`.
 
 The measurement seam. `SimMeasurement` feeds the simulator's sensor samples to the daemon's own
 sensor board (`kpiod.estimator.Estimator`: x, y by integrating valid DVL velocity with the
@@ -216,7 +217,7 @@ def run_task(scenario: Scenario, index: int, model_file=None,
     pwm = [1500.0] * 6
     y_true = np.zeros(8)
     events: list = []
-    engaged_at = step_tick = None
+    reset_at = engaged_at = step_tick = None
     invalid_since = None
     failsafe, diverged = None, False
     divergence_m = max(DIVERGENCE_MIN_M, 2.0 * _extent_m(task))
@@ -226,9 +227,12 @@ def run_task(scenario: Scenario, index: int, model_file=None,
         while k < max_ticks:
             y, valid = measurement.update(k)
             true_output(vehicle, y_true)
-            if engaged_at is None and valid.all():
-                engaged_at = k
+            if reset_at is None and valid.all():
+                reset_at = k
                 controller.reset(y)
+            if engaged_at is None and reset_at is not None and \
+                    k - reset_at >= controller.tau_ticks:
+                engaged_at = k
                 controller.engage(applied)
                 setpoint.hold(task.start)
             engaged = engaged_at is not None
@@ -245,12 +249,12 @@ def run_task(scenario: Scenario, index: int, model_file=None,
             if step_tick is not None and k - step_tick >= duration_ticks:
                 break
             ref = setpoint.step(k, y, valid, events) if engaged else task.start
-            if engaged:
-                u_req = controller.step(y, valid, ref, True)
+            if reset_at is not None:
+                u_req = controller.step(y, valid, ref, engaged)
                 actuator.apply(u_req, sticks, applied, saturated)
                 controller.commit(applied, saturated)
             else:
-                u_req = sticks  # neutral until engaged: zero sticks, zero force
+                u_req = sticks  # neutral until the first complete measurement
                 sticks[:] = 0.0
                 applied[:] = 0.0
                 saturated[:] = False
