@@ -93,5 +93,7 @@ def test_shipped_kpio_solves_the_paper_table2_tasks(index):
 
     scenario = load_scenario(REPO / "scenarios" / "paper_table2.toml").with_controller("kpio")
     result = run_task(scenario, index, load_model(SHIPPED_MODEL, DT_S))
-    assert result.failsafe is None and not result.diverged, result.task.name
-    assert result.success, (result.task.name, result.metrics)
+    why = (f"{result.task.name}: failsafe {result.failsafe}, diverged {result.diverged} after "
+           f"{result.sim_s:.1f} s; τ-ahead prediction RMSE {result.prediction_rmse}")
+    assert result.failsafe is None and not result.diverged, why
+    assert result.success, f"{result.task.name}: {result.metrics}"
