@@ -12,7 +12,13 @@ import serial
 from test_sitl_support import TIMEOUT_S, A50Client, make_sitl
 
 from kpiod.protocol.a50_serial import A50SerialDecoder, encode_serial_command
-from kpiod.protocol.dvl_records import DvlError, DvlPosition, DvlResponse, DvlTransducer, DvlVelocity
+from kpiod.protocol.dvl_records import (
+    DvlError,
+    DvlPosition,
+    DvlResponse,
+    DvlTransducer,
+    DvlVelocity,
+)
 from kpiod.sim.sensors import DvlPositionSample, DvlVelocitySample
 from kpiod.sim.sitl_a50 import GYRO_CALIBRATION_S
 from kpiod.sim.vehicle import NEUTRAL_PWM6, SimConfig, SimVehicle

@@ -7,19 +7,15 @@ import select
 import socket
 from collections.abc import Callable
 
-from kpiod import DT_S
 from kpiod.protocol.a50_json import A50JsonDecoder, encode_command
 from kpiod.protocol.dvl_records import DvlResponse
-from kpiod.protocol.mavlink import MavlinkCodec, MavlinkMessage
+from kpiod.protocol.mavlink import MavlinkCodec, MavlinkMessage, mavlink2
 from kpiod.sim.sitl import Sitl, SitlOptions
 from kpiod.sim.vehicle import SimConfig
 
 TIMEOUT_S = 2.0
-
-
-def tick_ms(ticks: int) -> int:
-    """time_boot_ms of the telemetry sent at the end of tick `ticks`."""
-    return round(ticks * DT_S * 1e3)
+CHUNK_TICKS = 10
+MAV_CMD_REQUEST_MESSAGE = mavlink2.MAV_CMD_REQUEST_MESSAGE
 
 
 def make_sitl(**options) -> Sitl:
@@ -27,6 +23,10 @@ def make_sitl(**options) -> Sitl:
     options.setdefault("topside", False)
     options.setdefault("sim", SimConfig(delay_s=0.0))
     return Sitl(SitlOptions(**options))
+
+
+def _is_marker(msg: MavlinkMessage) -> bool:
+    return msg.get_type() == "COMMAND_ACK" and msg.command == MAV_CMD_REQUEST_MESSAGE
 
 
 class MavClient:
@@ -52,15 +52,37 @@ class MavClient:
             self.messages += self.parser.parse(self.sock.recv(65535))
         return self.messages
 
-    def until_type_at(self, kind: str, ms: int, sysid: int = 1) -> list[MavlinkMessage]:
-        """Receive until a `kind` message stamped time_boot_ms == ms has come from sysid."""
-        return self.until(lambda msgs: any(
-            m.get_type() == kind and m.get_srcSystem() == sysid and m.time_boot_ms == ms
-            for m in msgs))
-
     def of(self, kind: str, sysid: int | None = 1) -> list[MavlinkMessage]:
         return [m for m in self.messages
                 if m.get_type() == kind and (sysid is None or m.get_srcSystem() == sysid)]
+
+    def drain(self) -> None:
+        """Take every datagram already queued (no waiting), so the socket buffer never fills."""
+        while select.select([self.sock], [], [], 0.0)[0]:
+            self.messages += self.parser.parse(self.sock.recv(65535))
+
+    def advance(self, sitl: Sitl, ticks: int) -> None:
+        """`sitl.advance(ticks)`, draining this socket every few ticks."""
+        for done in range(0, ticks, CHUNK_TICKS):
+            sitl.advance(min(CHUNK_TICKS, ticks - done))
+            self.drain()
+
+    def sync(self, sitl: Sitl) -> None:
+        """Receive everything the SITL has sent this client so far: the autopilot answers a
+        command at once, on the same socket, after it (the marker's ACK is dropped)."""
+        self.drain()
+        self.send(self.codec.command_long(1, 1, MAV_CMD_REQUEST_MESSAGE, (0,)))
+        sitl.poll(TIMEOUT_S)
+        self.until(lambda msgs: any(_is_marker(m) for m in msgs))
+        self.messages = [m for m in self.messages if not _is_marker(m)]
+
+    def window(self, sitl: Sitl, ticks: int) -> list[MavlinkMessage]:
+        """Exactly what the SITL sends this client during the next `ticks` ticks."""
+        self.sync(sitl)
+        self.clear()
+        self.advance(sitl, ticks)
+        self.sync(sitl)
+        return self.messages
 
     def clear(self) -> None:
         self.messages = []

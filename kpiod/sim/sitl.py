@@ -82,7 +82,8 @@ FAULTS: dict[str, dict[str, Any]] = {
     "topside_setpoint": {"x": None, "y": None, "z": None, "yaw": 0.0},
 }
 _NUMBER = r"\d+(?:\.\d*)?(?:[eE][+-]?\d+)?"
-_SHORT_FAULT = re.compile(rf"(?P<name>[a-z_0-9]+)(?:@(?P<at>{_NUMBER}))?(?:\+(?P<duration>{_NUMBER}))?\Z")
+_SHORT_FAULT = re.compile(
+    rf"(?P<name>[a-z_0-9]+)(?:@(?P<at>{_NUMBER}))?(?:\+(?P<duration>{_NUMBER}))?\Z")
 MODE_NAMES = {"stabilize": SubMode.STABILIZE, "manual": SubMode.MANUAL,
               "alt_hold": SubMode.ALT_HOLD, "surface": SubMode.SURFACE}
 

@@ -35,8 +35,9 @@ with the daemon's overrides for the same channels.
   (FS_PILOT_INPUT 0 off, 1 warn, 2 disarm; FS_PILOT_TIMEOUT): ArduSub compiles it out of SITL,
   so it is off by default; when on, no accepted override or MANUAL_CONTROL for the timeout
   sends "Lost manual control", neutralises ch1–6 (overrides at 1500) and disarms if 2.
-- COMMAND_LONG (from any sysid, to 1/1 or 1/0): 400 arm/disarm, 176 DO_SET_MODE (custom mode
-  STABILIZE, MANUAL, ALT_HOLD, SURFACE; others FAILED), 511, 512; anything else UNSUPPORTED.
+- COMMAND_LONG (from any sysid, to 1/1 or 1/0), answered at once: 400 arm/disarm,
+  176 DO_SET_MODE (custom mode STABILIZE, MANUAL, ALT_HOLD, SURFACE; others FAILED), 511,
+  512; anything else UNSUPPORTED.
   SET_MODE (11) is honoured too.
 - Modes: STABILIZE and MANUAL are the vehicle's own emulation (`kpiod.sim.ardusub`). ALT_HOLD
   and SURFACE run that STABILIZE with ch3 replaced by `VerticalHold`.
@@ -171,15 +172,16 @@ class RcChannels:
 
 @dataclass
 class VerticalHold:
-    """ALT_HOLD and SURFACE throttle (emulated, gains chosen; notes §1): a climb-rate loop
-    ch3_norm = k_rate·(ż − ż_target) on the true depth z (m, down), with ż_target = k_depth·
-    (z_hold − z) while holding. ALT_HOLD: outside the THR_DZ dead band the ch3 stick commands
-    a climb rate up to PILOT_SPEED_UP and the held depth follows. SURFACE: climb at
-    `surface_rate_mps` until `surface_depth_m`, then hold there. The loop acts through the
-    vehicle's input delay, so the gains are kept low enough for a 2 s delay."""
+    """ALT_HOLD and SURFACE throttle (emulated, gains chosen; notes §1): a P climb-rate loop
+    ch3_norm = k_rate·(ż − ż_target) on the true depth z (m, down), with ż_target =
+    k_depth·(z_hold − z) while holding (P only: it settles a few decimetres off the held
+    depth). ALT_HOLD: outside the THR_DZ dead band the ch3 stick commands a climb rate up to
+    PILOT_SPEED_UP and the held depth follows. SURFACE: hold `surface_depth_m` with the climb
+    rate limited to `surface_rate_mps`. The loop acts through the vehicle's input delay; these
+    gains stay stable with a 2 s delay (from 5 m: ≈ 0.2 m/s up, settling at ≈ 0.5 m)."""
 
-    k_rate: float = 0.25  # ch3 norm per m/s of climb-rate error
-    k_depth: float = 0.4  # 1/s
+    k_rate: float = 0.5  # ch3 norm per m/s of climb-rate error
+    k_depth: float = 0.3  # 1/s
     pilot_speed_mps: float = 1.0  # PILOT_SPEED_UP 100 cm/s
     dead_zone_us: float = 100.0  # THR_DZ
     surface_rate_mps: float = 0.5
@@ -195,11 +197,8 @@ class VerticalHold:
         z_dot = 0.0 if self._z_last is None else (z - self._z_last) / dt
         self._z_last = z
         if mode == SubMode.SURFACE:
-            if z > self.surface_depth_m:
-                target, self.z_hold = -self.surface_rate_mps, None
-            else:
-                self.z_hold = self.surface_depth_m if self.z_hold is None else self.z_hold
-                target = self.k_depth * (self.z_hold - z)
+            self.z_hold = self.surface_depth_m
+            target = max(self.k_depth * (self.z_hold - z), -self.surface_rate_mps)
         elif abs(ch3_pwm - PWM_TRIM) > self.dead_zone_us:
             target, self.z_hold = -norm_input(ch3_pwm) * self.pilot_speed_mps, None
         else:
@@ -214,7 +213,8 @@ def manual_control_channels(msg: MavlinkMessage, gain: float, thr_gain: float) -
     ext = getattr(msg, "enabled_extensions", 0)
     s = getattr(msg, "s", 0) if ext & MANUAL_CONTROL_PITCH_BIT else 0
     t = getattr(msg, "t", 0) if ext & MANUAL_CONTROL_ROLL_BIT else 0
-    values = (1500 + s, 1500 + t, msg.z * 0.8 * gain * thr_gain + 1500 - 500 * 0.8 * gain * thr_gain,
+    throttle = 0.8 * gain * thr_gain
+    values = (1500 + s, 1500 + t, msg.z * throttle + 1500 - 500 * throttle,
               1500 + 0.4 * gain * msg.r, 1500 + 0.4 * gain * msg.x, 1500 + 0.4 * gain * msg.y)
     return [int(min(max(round(v), PWM_MIN), PWM_MAX)) for v in values]
 
@@ -234,7 +234,8 @@ class ArduSubAutopilot:
         self._log = log or (lambda _event: None)
         self.mode = SubMode.STABILIZE
         self.set_mode(p.initial_mode)
-        self.intervals: dict[int, float | None] = {i: 1.0 / hz for i, hz in DEFAULT_RATES_HZ.items()}
+        self.intervals: dict[int, float | None] = {
+            i: 1.0 / hz for i, hz in DEFAULT_RATES_HZ.items()}
         self._due = dict.fromkeys(DEFAULT_RATES_HZ, 0.0)
         self._heartbeat_due = 0.0
         self.attitude: AttitudeSample | None = None
@@ -335,7 +336,8 @@ class ArduSubAutopilot:
         if command == MSG.MAV_CMD_DO_SET_MODE:
             if not int(msg.param1) & MSG.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return MSG.MAV_RESULT_DENIED
-            return MSG.MAV_RESULT_ACCEPTED if self._change_mode(msg.param2) else MSG.MAV_RESULT_FAILED
+            changed = self._change_mode(msg.param2)
+            return MSG.MAV_RESULT_ACCEPTED if changed else MSG.MAV_RESULT_FAILED
         if command == MSG.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(msg.param1, msg.param2, t)
         if command == MSG.MAV_CMD_REQUEST_MESSAGE:
@@ -422,9 +424,14 @@ class ArduSubAutopilot:
             elif isinstance(event, PressureSample):
                 self.pressure = event
 
-    def telemetry(self, t: float) -> list[bytes]:
-        """The frames due by sim time t (end of the tick), replies and texts first."""
+    def replies(self) -> list[bytes]:
+        """The answers (COMMAND_ACK, requested messages) and texts not sent yet."""
         out, self._pending = self._pending, []
+        return out
+
+    def telemetry(self, t: float) -> list[bytes]:
+        """The frames due by sim time t (end of the tick), pending texts first."""
+        out = self.replies()
         if self.leak and t - self._leak_warned >= LEAK_WARN_PERIOD_S:
             self._leak_warned = t
             out.append(self.codec.statustext(MSG.MAV_SEVERITY_CRITICAL, "Leak Detected"))
@@ -528,7 +535,7 @@ class MavlinkRouter:
             try:
                 data, peer = side.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:
                 continue  # an ICMP error reported on the socket; the next datagram may be fine
             side.counters["datagrams_in"] += 1
@@ -537,6 +544,7 @@ class MavlinkRouter:
             other.send([data])
             for msg in codec.parse(data):
                 self.autopilot.handle(msg, now)
+        self.send(self.autopilot.replies())
 
     def send(self, frames: list[bytes]) -> None:
         """The autopilot's frames to every peer on both sides."""
