@@ -33,6 +33,7 @@ PACKAGED_MODEL = Path(__file__).parent / "data" / "default_model.npz"
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
+Vec8i = tuple[int, int, int, int, int, int, int, int]
 Range2 = tuple[float, float]
 
 
@@ -135,6 +136,31 @@ class AutopilotConfig:
                                       "s", 1, 600)
     signing_key_file: str = _key("", "MAVLink2 signing key file, used by the shell; empty = "
                                  "unsigned.")
+
+
+@dataclass(frozen=True, slots=True)
+class CanConfig:
+    """The DroneCAN bus of output = "can": the daemon's own esc.RawCommand to the eight ESCs.
+
+    No autopilot mixes or stabilises on this path: kpiod/control/thrusters.py allocates all
+    six axes and holds roll and pitch."""
+
+    interface: Literal["socketcan", "virtual"] = _key(
+        "socketcan", "python-can interface: socketcan on a vehicle; virtual (in-process) for "
+        "tests and the simulator.")
+    channel: str = _key("can0", "The bus: can0, vcan0, or a virtual channel's name.")
+    node_id: int = _key(100, "The daemon's DroneCAN node id; unique on the bus (ArduPilot's "
+                        "own node is 10 by default).", "", 1, 127)
+    priority: int = _key(7, "Transfer priority, 0 highest; ArduPilot sends RawCommand at 7.",
+                         "", 0, 31)
+    esc_index: Vec8i = _key((0, 1, 2, 3, 4, 5, 6, 7), "RawCommand array index of thruster T1…T8 "
+                            "(each ESC's esc_index parameter); distinct.", "", 0, 19)
+    esc_direction: Vec8i = _key((1, 1, 1, 1, 1, 1, 1, 1), "Per thruster T1…T8, +1 or -1: the "
+                                "sign from motor output to ESC command (MOT_n_DIRECTION; +1: "
+                                "positive output is the strong branch).", "", -1, 1)
+    roll_pitch_kp_nm_per_rad: float = _key(
+        0.0, "Roll/pitch hold of the allocation: K = -kp·φ, M = -kp·θ on the measured attitude; "
+        "0 = K = M = 0 demanded (the Heavy's buoyancy rights it slowly).", "N·m/rad", 0, 50)
 
 
 @dataclass(frozen=True, slots=True)
@@ -299,6 +325,7 @@ class Config:
     loop: LoopConfig = _key(LoopConfig(), "The control loop.")
     dvl: DvlConfig = _key(DvlConfig(), "The DVL.")
     autopilot: AutopilotConfig = _key(AutopilotConfig(), "The autopilot link.")
+    can: CanConfig = _key(CanConfig(), "The DroneCAN thruster bus.")
     topside: TopsideConfig = _key(TopsideConfig(), "The ground station.")
     controller: ControllerConfig = _key(ControllerConfig(), "The controller.")
     safety: SafetyConfig = _key(SafetyConfig(), "Limits and failsafes.")
@@ -490,6 +517,11 @@ def _check_consistency(config: Config) -> None:
     if s.dvl_degraded_max_s < config.dvl.watchdog_s:
         raise ConfigError(f"$.safety.dvl_degraded_max_s: {s.dvl_degraded_max_s} s is shorter "
                           f"than $.dvl.watchdog_s = {config.dvl.watchdog_s} s")
+    can = config.can
+    if len(set(can.esc_index)) != len(can.esc_index):
+        raise ConfigError(f"$.can.esc_index: {list(can.esc_index)} names an ESC twice")
+    if 0 in can.esc_direction:
+        raise ConfigError(f"$.can.esc_direction: {list(can.esc_direction)}: each must be +1 or -1")
     if (config.topside.system_id == config.autopilot.source_system
             and config.topside.component_id == config.autopilot.source_component):
         raise ConfigError("$.topside.component_id: equals the daemon's own "
