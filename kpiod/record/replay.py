@@ -1,0 +1,533 @@
+"""Replay a recording through a fresh Core (design.md §7; docs/recording.md, "Replay").
+
+``replay(path)`` rebuilds the configuration from the header's ``config_text`` and the model from
+its ``model_bytes``, constructs a fresh ``Core`` and steps it once per recorded tick, at the
+recorded tick number and ``now_ns`` (no sleeping), with that tick's rx frames per channel in
+sequence order and the ``late`` / ``signal`` of its ``tick`` frame. It compares what the core
+produces — the bytes per sink (``tx.autopilot``, ``tx.can``, ``tx.dvl``, ``tx.ctl``) and the
+``command`` summary — with what was recorded: bit for bit by default; with ``tolerance``, the
+decoded numbers (MAVLink fields, control-socket JSON, command summary) within that absolute
+tolerance, each in its own unit (across CPUs whose BLAS/SIMD round differently).
+
+Ticks. The shell writes a tick's ``tick`` frame first and its ``timing`` frame last; a tick
+ends where the next one starts. The last tick is replayed only if its ``timing`` frame was
+read, so a recording cut mid-tick (SIGKILL, torn tail) replays up to its last complete tick.
+
+Lost frames. The reader skips a corrupt frame (one flipped byte costs exactly that frame); the
+writer drops frames on queue overflow (``dropout`` records). Either leaves a sequence gap on its
+channel; the replay names the channel and tick of each lost frame (the tick of a corrupt frame
+is exact: the reader skips it between two frames it yields). A lost input (``tick``, ``rx.*``)
+or compared frame is a difference at its tick: the output there can no longer be proved
+identical. A skipped span whose channel never shows a gap is booked on channel ``unknown``.
+
+What-if mode (``controller``, ``config_override`` or ``model_override`` given): the same inputs
+under other settings; nothing is compared, and the result carries ``whatif_metrics``: design §9
+on the *estimated* state. The recorded inputs are open loop — the vehicle did not respond to the
+new commands — so the estimated pose is the recorded flight's under every controller; what the
+settings change is the reference timing, the commands and the predictor's ŷ[k+τ].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import struct
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kpiod.config import Config, ConfigError, model_path, parse_config
+from kpiod.core import Core, CoreBuildError, Rx
+from kpiod.loop import split_summary
+from kpiod.model.modelfile import ModelFile, ModelFileError, load_model
+from kpiod.protocol.mavlink import MavlinkCodec
+from kpiod.record.format import CHANNEL_NAMES, RX_CHANNELS, Channel, RecordingHeader, can_payload
+from kpiod.record.reader import Frame, RecordingReader, open_segments
+from kpiod.sim.metrics import prediction_rmse, setpoint_metrics
+
+COMPARED = (Channel.TX_AUTOPILOT, Channel.TX_CAN, Channel.TX_DVL, Channel.TX_CTL, Channel.COMMAND)
+"""What the replay compares, in the order a tick's first difference is looked for."""
+_RX_FIELD = {
+    Channel.RX_DVL: "dvl",
+    Channel.RX_AUTOPILOT: "autopilot",
+    Channel.RX_TOPSIDE: "topside",
+    Channel.RX_CTL: "ctl",
+}
+_FLOAT = struct.Struct("<d")
+UNKNOWN_CHANNEL = "unknown"
+
+
+class ReplayError(ValueError):
+    """The recording's (or the override's) configuration or model cannot build a Core."""
+
+
+@dataclass(frozen=True, slots=True)
+class Difference:
+    """The first output that differs at ``tick`` on ``channel`` (a channel name), and how."""
+
+    tick: int
+    channel: str
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class LostFrames:
+    """``count`` frames of ``channel`` (a name, or "unknown") missing at ``tick``; ``cause``
+    "corrupt" (skipped by the reader), "dropout" (refused by the writer's queue) or "gap" (a
+    sequence gap with neither; ``tick`` is then the earliest tick it can belong to)."""
+
+    tick: int
+    channel: str
+    count: int
+    cause: str
+
+
+@dataclass(slots=True)
+class ReplayResult:
+    """What one replay found. ``metrics`` is set in what-if mode (and nothing is compared)."""
+
+    ticks: int = 0
+    first_tick: int | None = None
+    last_tick: int | None = None
+    differing_ticks: int = 0
+    first_difference: Difference | None = None
+    lost: list[LostFrames] = field(default_factory=list)
+    bad_frames: int = 0
+    torn_tail: bool = False
+    incomplete_tick: int | None = None
+    """The last tick, not replayed because the recording ends before its ``timing`` frame."""
+    elapsed_s: float = 0.0
+    metrics: dict[str, Any] | None = None
+
+    @property
+    def identical(self) -> bool:
+        return self.metrics is None and self.first_difference is None
+
+    @property
+    def ticks_per_s(self) -> float:
+        return self.ticks / self.elapsed_s if self.elapsed_s > 0.0 else 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``kpiod replay --json`` object."""
+        first = self.first_difference
+        out: dict[str, Any] = {
+            "identical": self.identical,
+            "ticks": self.ticks,
+            "ticks_per_s": round(self.ticks_per_s, 1),
+            "first_difference": None if first is None else dataclasses.asdict(first),
+            "differing_ticks": self.differing_ticks,
+            "lost_frames": [dataclasses.asdict(lost) for lost in self.lost],
+            "bad_frames": self.bad_frames,
+            "torn_tail": self.torn_tail,
+            "incomplete_tick": self.incomplete_tick,
+        }
+        if self.metrics is not None:
+            out["metrics"] = self.metrics
+        return out
+
+
+# --- the recorded ticks ---------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class RecordedTick:
+    """One tick as recorded: the core's inputs and the recorded outputs per compared channel."""
+
+    tick: int
+    now_ns: int
+    rx: Rx
+    outputs: dict[int, list[Any]]
+    complete: bool = False
+
+
+def _name(channel: int) -> str:
+    return CHANNEL_NAMES.get(channel, f"channel.{channel}")
+
+
+class RecordedTicks:
+    """Iterates the complete ticks of a recording (every segment, in order) and books, as it
+    goes, bad frames, torn tails and lost frames (module docstring)."""
+
+    def __init__(self, readers: list[RecordingReader]) -> None:
+        self._readers = readers
+        self.lost: list[LostFrames] = []
+        self.bad_frames = 0
+        self.torn_tail = False
+        self.incomplete_tick: int | None = None
+        self._next_seq: dict[int, int] = {}
+        self._last_tick_of: dict[int, int] = {}
+        self._spans: list[int] = []  # ticks of skipped spans not yet matched to a sequence gap
+        self._dropouts: list[tuple[int, int]] = []
+
+    def __iter__(self) -> Iterator[RecordedTick]:
+        group: RecordedTick | None = None
+        previous: Frame | None = None
+        signal: str | None = None
+        for reader in self._readers:
+            bad = 0
+            for frame in reader:
+                if reader.stats.bad_frames > bad:
+                    bad = reader.stats.bad_frames
+                    starts_tick = frame.channel == Channel.TICK and previous is not None
+                    self._spans.append(previous.tick if starts_tick else frame.tick)
+                if frame.channel == Channel.DROPOUT:
+                    self._dropout(frame.payload)
+                    continue
+                self._sequence(frame)
+                previous = frame
+                if group is None or frame.tick != group.tick or frame.channel == Channel.TICK:
+                    if group is not None:
+                        signal = group.rx.signal
+                        yield group
+                    group = self._start(frame, group, signal)
+                self._add(group, frame)
+            self.bad_frames += reader.stats.bad_frames
+            self.torn_tail = self.torn_tail or reader.stats.torn_tail
+        if group is not None:
+            if group.complete:
+                yield group
+            else:
+                self.incomplete_tick = group.tick
+        self.lost += [LostFrames(tick, UNKNOWN_CHANNEL, 1, "corrupt") for tick in self._spans]
+        self._spans.clear()
+
+    def _start(self, frame: Frame, before: RecordedTick | None, signal: str | None) -> RecordedTick:
+        """A new tick. Without its ``tick`` frame (lost), ``late`` is a jump of the tick number
+        and ``signal`` is carried over: the shell's signal never clears."""
+        late = before is not None and frame.tick - before.tick > 1
+        if frame.channel == Channel.TICK and isinstance(frame.payload, dict):
+            late = frame.payload.get("late") is True
+            recorded = frame.payload.get("signal")
+            signal = recorded if isinstance(recorded, str) else None
+        return RecordedTick(frame.tick, frame.mono_ns, Rx(late=late, signal=signal),
+                            {channel: [] for channel in COMPARED})
+
+    def _add(self, group: RecordedTick, frame: Frame) -> None:
+        channel, payload = frame.channel, frame.payload
+        if channel in _RX_FIELD:
+            if isinstance(payload, bytes):
+                getattr(group.rx, _RX_FIELD[channel]).append(payload)
+            else:
+                self.lost.append(LostFrames(frame.tick, _name(channel), 1, "malformed"))
+        elif channel in group.outputs:
+            group.outputs[channel].append(payload)
+        elif channel == Channel.TIMING:
+            group.complete = True
+
+    def _dropout(self, payload: Any) -> None:
+        if isinstance(payload, dict):
+            first, last = payload.get("first_tick"), payload.get("last_tick")
+            if isinstance(first, int) and isinstance(last, int):
+                self._dropouts.append((first, last))
+
+    def _sequence(self, frame: Frame) -> None:
+        """Book a sequence gap on the frame's channel: corrupt spans first (exact tick), then
+        writer dropouts, else the earliest tick the gap can belong to."""
+        channel = frame.channel
+        expected = self._next_seq.get(channel)
+        earliest = self._last_tick_of.get(channel, frame.tick)
+        self._next_seq[channel] = frame.seq + 1
+        self._last_tick_of[channel] = frame.tick
+        if expected is None or frame.seq <= expected:
+            return
+        missing = frame.seq - expected
+        for tick in [t for t in self._spans if earliest <= t <= frame.tick][:missing]:
+            self._spans.remove(tick)
+            self.lost.append(LostFrames(tick, _name(channel), 1, "corrupt"))
+            missing -= 1
+        if missing:
+            dropped = [max(a, earliest) for a, b in self._dropouts if a <= frame.tick and b >= earliest]
+            cause = "dropout" if dropped else "gap"
+            self.lost.append(LostFrames(dropped[0] if dropped else earliest, _name(channel), missing,
+                                        cause))
+
+
+# --- building the core ----------------------------------------------------------------------------
+
+
+def _model_from_bytes(data: bytes, dt_s: float) -> ModelFile:
+    """A model file held in memory (the recording's ``model_bytes``), loaded and verified."""
+    with tempfile.TemporaryDirectory(prefix="kpiod-replay-") as directory:
+        path = Path(directory) / "model.npz"
+        path.write_bytes(data)
+        return load_model(path, dt_s=dt_s)
+
+
+def build_core(
+    header: RecordingHeader,
+    *,
+    controller: str | None = None,
+    config_override: Config | None = None,
+    model_override: str | os.PathLike[str] | None = None,
+) -> Core:
+    """A fresh Core for the recording: the header's config (or ``config_override``) with the
+    controller kind replaced by ``controller``; the model from ``model_override``, else the
+    header's model bytes, else (a recording made without one, e.g. by ``pid``) the model file
+    the configuration names. ``ReplayError`` says what cannot be built."""
+    if config_override is not None:
+        config = config_override
+    else:
+        try:
+            config = parse_config(header.config_text)
+        except ConfigError as error:
+            raise ReplayError(f"the recording's configuration: {error}") from None
+    if controller is not None:
+        config = dataclasses.replace(
+            config, controller=dataclasses.replace(config.controller, kind=controller))
+    dt_s = 1.0 / config.loop.rate_hz
+    try:
+        if model_override is not None:
+            model = load_model(model_override, dt_s=dt_s)
+        elif header.model_bytes:
+            model = _model_from_bytes(header.model_bytes, dt_s)
+        elif config.controller.kind != "pid":
+            model = load_model(model_path(config), dt_s=dt_s)
+        else:
+            model = None
+        return Core(config, model)
+    except (ModelFileError, CoreBuildError) as error:
+        raise ReplayError(str(error)) from None
+
+
+# --- comparing ------------------------------------------------------------------------------------
+
+
+def _same_bits(a: Any, b: Any) -> bool:
+    """Equal, floats bit for bit (NaN payloads and the sign of zero included)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return _FLOAT.pack(a) == _FLOAT.pack(b)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_bits(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same_bits(x, y) for x, y in zip(a, b, strict=True))
+    return type(a) is type(b) and a == b
+
+
+def _close(a: Any, b: Any, tolerance: float) -> bool:
+    """Equal, numbers within ``tolerance`` (NaN equals NaN); bools and text exactly."""
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, int | float) and isinstance(b, int | float):
+        if math.isnan(a) or math.isnan(b):
+            return math.isnan(a) and math.isnan(b)
+        return abs(a - b) <= tolerance
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], tolerance) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_close(x, y, tolerance) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
+def _decoded(channel: int, payload: Any) -> Any:
+    """What the tolerance compares: MAVLink frames as their fields, control replies as JSON;
+    anything undecodable stays as it is."""
+    if channel == Channel.TX_AUTOPILOT and isinstance(payload, bytes):
+        messages = MavlinkCodec(0, 0).parse(payload)
+        if len(messages) == 1:
+            fields = messages[0].to_dict()
+            return {k: list(v) if isinstance(v, bytes | bytearray) else v for k, v in fields.items()}
+    if channel == Channel.TX_CTL and isinstance(payload, bytes):
+        try:
+            return json.loads(payload)
+        except ValueError:
+            return payload
+    return payload
+
+
+def _describe(channel: int, payload: Any) -> str:
+    decoded = _decoded(channel, payload)
+    if isinstance(decoded, dict):
+        text = json.dumps(decoded, default=repr, separators=(",", ":"))
+    elif isinstance(decoded, bytes):
+        text = decoded.hex()
+    else:
+        text = repr(decoded)
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def compare_outputs(channel: int, recorded: list[Any], produced: list[Any],
+                    tolerance: float | None) -> str | None:
+    """None when ``produced`` matches ``recorded`` on ``channel``, else what differs."""
+    if tolerance is None:
+        same = [_same_bits(r, p) for r, p in zip(recorded, produced, strict=False)]
+    else:
+        same = [_close(_decoded(channel, r), _decoded(channel, p), tolerance)
+                for r, p in zip(recorded, produced, strict=False)]
+    if all(same) and len(recorded) == len(produced):
+        return None
+    if all(same):
+        return f"recorded {len(recorded)} items, replayed {len(produced)}"
+    i = same.index(False)
+    return (f"item {i + 1} of {len(recorded)}: recorded {_describe(channel, recorded[i])}, "
+            f"replayed {_describe(channel, produced[i])}")
+
+
+def produced_outputs(core: Core, tx: Any) -> dict[int, list[Any]]:
+    """The tick's outputs per compared channel, encoded as the shell records them."""
+    return {
+        Channel.TX_AUTOPILOT: tx.autopilot,
+        Channel.TX_CAN: [can_payload(can_id, data) for can_id, data in tx.can],
+        Channel.TX_DVL: tx.dvl,
+        Channel.TX_CTL: tx.ctl,
+        Channel.COMMAND: [split_summary(core.summary)[Channel.COMMAND]],
+    }
+
+
+# --- what-if metrics ------------------------------------------------------------------------------
+
+
+class WhatIfTrace:
+    """Per-tick rows of a what-if replay, from ``core.summary`` and the recorded command."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict[str, float]] = []
+        self.recorded_u_req: list[list[float]] = []
+        self.failsafes: list[dict[str, Any]] = []
+
+    def add(self, core: Core, recorded_command: list[Any], events: list[dict]) -> None:
+        self.rows.append(dict(core.summary))
+        command = recorded_command[0] if recorded_command else {}
+        keys = ("u_req_x", "u_req_y", "u_req_z", "u_req_n")
+        self.recorded_u_req.append([float(command.get(k, math.nan)) if isinstance(command, dict)
+                                    else math.nan for k in keys])
+        self.failsafes += [e for e in events if e.get("event") == "failsafe"]
+
+    def _columns(self, prefix: str, names: tuple[str, ...]) -> np.ndarray:
+        return np.array([[row[prefix + n] for n in names] for row in self.rows], dtype=float)
+
+    def metrics(self, core: Core) -> dict[str, Any]:
+        """Design §9 on the estimated state: the set-point metrics of the last reference step
+        while engaged, the predictor's RMSE against the estimate τ later, the command's RMS and
+        its RMS change from the recorded command (N, N·m), and the failsafe transitions."""
+        pose_names, state_names = ("x", "y", "z", "psi"), ("x", "y", "z", "psi", "u", "v", "w", "r")
+        out: dict[str, Any] = {
+            "controller": core.controller.name,
+            "ticks": len(self.rows),
+            "engaged_ticks": 0,
+            "setpoint": None,
+            "prediction_rmse": None,
+            "command_rms": None,
+            "command_rms_change_vs_recorded": None,
+            "failsafes": [{k: e.get(k) for k in ("tick", "from", "to", "reason")}
+                          for e in self.failsafes],
+            "open_loop": True,
+        }
+        if not self.rows:
+            return out
+        tick = np.array([row["tick"] for row in self.rows])
+        engaged = np.array([row["engaged"] for row in self.rows]) > 0.5
+        y = self._columns("y_", state_names)
+        valid = self._columns("valid_", state_names) > 0.5
+        prediction = self._columns("pred_", state_names)
+        ref = self._columns("ref_", pose_names)
+        u_req = self._columns("u_req_", ("x", "y", "z", "n"))
+        out["engaged_ticks"] = int(engaged.sum())
+        tau = core.controller.tau_ticks
+        all_valid = valid.all(axis=1)
+        if all_valid.any():
+            use = all_valid.copy()
+            use[: int(np.argmax(all_valid)) + tau] = False  # the predictor's history fills first
+            use[: len(use) - tau] &= all_valid[tau:]
+            out["prediction_rmse"] = prediction_rmse(prediction, y, tau, use)
+        if engaged.any():
+            out["command_rms"] = np.sqrt(np.mean(u_req[engaged] ** 2, axis=0)).tolist()
+            change = u_req[engaged] - np.array(self.recorded_u_req)[engaged]
+            out["command_rms_change_vs_recorded"] = np.sqrt(np.mean(change ** 2, axis=0)).tolist()
+            out["setpoint"] = _last_step_metrics(tick, core.dt, engaged, y[:, :4], ref,
+                                                 self.failsafes)
+        return out
+
+
+def _last_step_metrics(tick: np.ndarray, dt_s: float, engaged: np.ndarray, pose: np.ndarray,
+                       ref: np.ndarray, failsafes: list[dict]) -> dict[str, Any] | None:
+    """setpoint_metrics over the last engaged span's final reference: from the tick the
+    reference last changed to the end of the span, with the estimated pose there as start."""
+    end = len(engaged) - int(np.argmax(engaged[::-1]))
+    begin = end - 1
+    while begin > 0 and engaged[begin - 1]:
+        begin -= 1
+    goal = ref[end - 1]
+    changed = np.flatnonzero(np.any(ref[begin:end] != goal, axis=1))
+    start = begin + (int(changed[-1]) + 1 if len(changed) else 0)
+    if end - start < 2:
+        return None
+    failsafe = next((e["to"] for e in failsafes if tick[start] <= e["tick"] <= tick[end - 1]
+                     and e.get("to") not in ("NOMINAL", "IDLE")), None)
+    t_s = (tick[start:end] - tick[start]) * dt_s
+    m = setpoint_metrics(t_s, pose[start:end], pose[start], goal,
+                         diverged=not np.all(np.isfinite(pose[start:end])), failsafe=failsafe)
+    return {"from_tick": int(tick[start]), "duration_s": float(t_s[-1]), "goal": goal.tolist(),
+            "nrmse": m.nrmse, "sse": m.sse, "rise_time_s": m.rise_time_s,
+            "overshoot_pct": m.overshoot_pct, "success": m.success,
+            "final_error": list(m.final_error), "failsafe": failsafe}
+
+
+# --- the replay -----------------------------------------------------------------------------------
+
+
+def replay(
+    path: str | os.PathLike[str],
+    *,
+    controller: str | None = None,
+    config_override: Config | None = None,
+    model_override: str | os.PathLike[str] | None = None,
+    tolerance: float | None = None,
+) -> ReplayResult:
+    """Replay the recording ``path`` (any of its segments) through a fresh Core; see the module
+    docstring. ``RecordingError`` for an unreadable file, ``ReplayError`` when no Core can be
+    built from it (or from the overrides)."""
+    if tolerance is not None and not tolerance >= 0.0:
+        raise ValueError(f"tolerance must be a number ≥ 0, got {tolerance!r}")
+    readers = open_segments(path)
+    try:
+        whatif = controller is not None or config_override is not None or model_override is not None
+        core = build_core(readers[0].header, controller=controller,
+                          config_override=config_override, model_override=model_override)
+        ticks = RecordedTicks(readers)
+        result = ReplayResult()
+        trace = WhatIfTrace() if whatif else None
+        differences: list[Difference] = []
+        started = time.perf_counter()
+        for recorded in ticks:
+            tx, events = core.step(recorded.tick, recorded.now_ns, recorded.rx)
+            result.ticks += 1
+            if result.first_tick is None:
+                result.first_tick = recorded.tick
+            result.last_tick = recorded.tick
+            if trace is not None:
+                trace.add(core, recorded.outputs[Channel.COMMAND], events)
+                continue
+            produced = produced_outputs(core, tx)
+            for channel in COMPARED:
+                detail = compare_outputs(channel, recorded.outputs[channel], produced[channel],
+                                         tolerance)
+                if detail is not None:
+                    result.differing_ticks += 1
+                    if not differences:
+                        differences.append(Difference(recorded.tick, _name(channel), detail))
+                    break
+        result.elapsed_s = time.perf_counter() - started
+        result.lost = ticks.lost
+        result.bad_frames = ticks.bad_frames
+        result.torn_tail = ticks.torn_tail
+        result.incomplete_tick = ticks.incomplete_tick
+        if trace is not None:
+            result.metrics = trace.metrics(core)
+            return result
+        compared = {_name(c) for c in (Channel.TICK, *RX_CHANNELS, *COMPARED)} | {UNKNOWN_CHANNEL}
+        losses = [Difference(lost.tick, lost.channel, f"{lost.count} frame(s) lost ({lost.cause})")
+                  for lost in ticks.lost if lost.channel in compared]
+        candidates = losses + differences  # a loss first when both fall on the same tick
+        if candidates:
+            result.first_difference = min(candidates, key=lambda d: d.tick)
+        return result
+    finally:
+        for reader in readers:
+            reader.close()

@@ -1,0 +1,186 @@
+"""Make the replay regression captures in tests/data/: the real shell against the SITL.
+
+    .venv/bin/python tools/make_captures.py [--out tests/data] [--only NAME ...]
+    .venv/bin/python tools/make_captures.py --forever DIR   (the SIGKILL test's child)
+
+Each capture runs the daemon's shell (`kpiod.loop.load`, `Shell`, the recorder) in this process
+against a `kpiod.sim.sitl.Sitl` over real loopback sockets — MAVLink over UDP through the SITL's
+router, the A50 JSON over TCP, the control socket — in lockstep: the shell's scheduler waits on
+a simulated clock, and each wait steps the SITL by one tick (so a capture takes a few seconds
+and the vehicle sees the daemon's commands one tick later, as over a real link). The SITL's
+topside station sends the ground station's heartbeats, the engage command and the set-point.
+
+Captures (25 Hz; the vehicle has a 2 s input delay and boots armed in STABILIZE at 3 m):
+
+- `nominal.kprec`: kpo (the shipped model, τ = 2 s), engaged at 4 s, a set-point step of
+  (+1 m, +0.5 m, +0.5 m, +0.3 rad) at 5 s, flown to 22 s, then SIGTERM-style shutdown;
+- `dvl_dropout.kprec`: the same flight with the DVL silent from 9 s for 4 s (DEGRADED, HOLD);
+- `heartbeat_loss.kprec`: the autopilot's heartbeats stop at 9 s for 4 s (RELEASE);
+- `malformed_dvl.kprec`: garbage bytes, a torn JSON line and invalid reports in the DVL stream.
+
+`--forever DIR` ticks the nominal set-up without end, recording to DIR/rec/, and prints
+"ticking" once 100 ticks are on disk (the SIGKILL test then kills the process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import select
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+from kpiod import DT_S
+from kpiod.io.journal import make_logger
+from kpiod.loop import Scheduler, Shell, load, open_recorder
+from kpiod.sim.sitl import Sitl, SitlOptions
+from kpiod.sim.vehicle import SimConfig
+
+PERIOD_NS = round(DT_S * 1e9)
+T0_NS = 1_000_000_000_000
+START_DEPTH_M = 3.0
+ENGAGE_S = 4.0
+SETPOINT_S = 5.0
+STEP = (1.0, 0.5, 0.5, 0.3)
+"""The set-point, relative to the start pose: x, y (m, mission frame), z (m, down), yaw (rad)."""
+
+NOMINAL = [{"fault": "topside_engage", "at_s": ENGAGE_S},
+           {"fault": "topside_setpoint", "x": STEP[0], "y": STEP[1], "z": START_DEPTH_M + STEP[2],
+            "yaw": STEP[3], "at_s": SETPOINT_S}]
+CAPTURES: dict[str, tuple[float, list[dict]]] = {
+    "nominal": (22.0, NOMINAL),
+    "dvl_dropout": (22.0, [*NOMINAL, {"fault": "dvl_silence", "duration_s": 4.0, "at_s": 9.0}]),
+    "heartbeat_loss": (22.0, [*NOMINAL,
+                              {"fault": "heartbeat_loss", "duration_s": 4.0, "at_s": 9.0}]),
+    "malformed_dvl": (22.0, [*NOMINAL,
+                             {"fault": "dvl_garbage", "bytes": 200, "at_s": 7.0},
+                             {"fault": "dvl_torn", "at_s": 9.0},
+                             {"fault": "dvl_garbage", "bytes": 3000, "at_s": 11.0},
+                             {"fault": "dvl_invalid", "duration_s": 1.0, "at_s": 13.0},
+                             {"fault": "dvl_torn", "at_s": 15.5}]),
+}
+"""name → (seconds of flight before the shutdown, SITL fault actions)."""
+
+CONFIG = """schema_version = 1
+[loop]
+rate_hz = 25.0
+[controller]
+kind = "{controller}"
+assumed_delay_s = 2.0
+allow_sim_model = true
+[autopilot]
+endpoint = "udpout:127.0.0.1:{mavlink}"
+surface_pressure_hpa = {surface_hpa!r}
+[dvl]
+host = "127.0.0.1"
+port = {a50}
+[ctl]
+socket_path = "{state}/ctl.sock"
+[record]
+directory = "{state}/rec"
+"""
+
+
+class SimulatedClock:
+    """The shell's monotonic clock (ns); each wait for a deadline steps the SITL one tick."""
+
+    def __init__(self, sitl: Sitl, shell_fds: list[int]) -> None:
+        self.now_ns = T0_NS
+        self.sitl = sitl
+        self.shell_fds = shell_fds
+        self._stepped_for = -1
+
+    def __call__(self) -> int:
+        return self.now_ns
+
+    def wait_until(self, deadline_ns: int) -> None:
+        """Deliver what the daemon sent last tick, step the vehicle, and let the daemon's
+        sockets take what the SITL sent (loopback delivers within the send call)."""
+        if deadline_ns > self._stepped_for:
+            self._stepped_for = deadline_ns
+            self.sitl.poll(0.0)
+            self.sitl.step()
+            select.select(self.shell_fds, [], [], 0.0)
+        self.now_ns = max(self.now_ns, deadline_ns)
+
+
+def _shell(state: Path, sitl: Sitl, controller: str):
+    ports = sitl.ports()
+    config = state / "kpiod.toml"
+    config.write_text(CONFIG.format(controller=controller, mavlink=ports["mavlink"],
+                                    a50=ports["a50"], state=state,
+                                    surface_hpa=sitl.vehicle.config.sensors.surface_pressure_hpa))
+    startup = load(config, state, environ={})
+    clock = SimulatedClock(sitl, [])
+    links = startup.links.open(clock=clock)
+    clock.shell_fds = [fd for link in links.sources().values() if (fd := link.fileno()) >= 0]
+    recorder = open_recorder(startup, state)
+    shell = Shell(startup.core, startup.rx_type, links, log=make_logger(io.StringIO()),
+                  clock=clock, scheduler=Scheduler(PERIOD_NS, clock, clock.wait_until),
+                  recorder=recorder)
+    return shell, recorder
+
+
+def _sitl(faults: list[dict], seed: int) -> Sitl:
+    sim = replace(SimConfig(), seed=seed, initial_eta6=(0.0, 0.0, START_DEPTH_M, 0.0, 0.0, 0.0))
+    sitl = Sitl(SitlOptions(sim=sim, arm=True, topside=True))
+    for action in faults:
+        sitl.schedule(action)
+    return sitl
+
+
+def capture(out: Path, flight_s: float, faults: list[dict], *, controller: str = "kpo",
+            seed: int = 0) -> Path:
+    """Fly the SITL with the real shell for ``flight_s`` s, stop it as SIGTERM does, and move
+    the recording to ``out``."""
+    sitl = _sitl(faults, seed)
+    with tempfile.TemporaryDirectory(prefix="kpiod-capture-") as directory:
+        shell, recorder = _shell(Path(directory), sitl, controller)
+        try:
+            shell.scheduler.start(T0_NS)
+            for _ in range(round(flight_s / DT_S)):
+                shell.step()
+            shell.request_stop()
+            while not shell.step():
+                pass
+        finally:
+            shell.close()
+            sitl.close()
+        os.replace(recorder.path, out)
+    return out
+
+
+def tick_forever(state: Path) -> None:
+    """The nominal set-up without end, its state and recording (``rec/*.kprec``) in ``state``;
+    "ticking" on stdout once 100 ticks are on disk."""
+    shell, recorder = _shell(state, _sitl(NOMINAL, 0), "kpo")
+    shell.scheduler.start(T0_NS)
+    for _ in range(100):
+        shell.step()
+    recorder.flush(timeout=5.0)
+    print("ticking", flush=True)
+    while True:
+        shell.step()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(Path(__file__).parents[1] / "tests" / "data"))
+    parser.add_argument("--only", nargs="*", choices=sorted(CAPTURES), default=sorted(CAPTURES))
+    parser.add_argument("--forever", metavar="DIR", help="tick without end, recording in DIR/rec")
+    args = parser.parse_args(argv)
+    if args.forever:
+        tick_forever(Path(args.forever))
+        return 0
+    for name in args.only:
+        flight_s, faults = CAPTURES[name]
+        path = capture(Path(args.out) / f"{name}.kprec", flight_s, faults)
+        print(f"{path}: {path.stat().st_size} bytes", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
