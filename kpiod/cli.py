@@ -17,6 +17,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("kpiod.commands.bench", "measure controller step time, allocation and fit time"),
     "run": ("kpiod.commands.run", "run the daemon (exit 0 clean stop, 2 bad config or model)"),
     "sim": ("kpiod.commands.sim", "closed-loop simulation of a scenario file, with design §9 metrics"),
+    "sitl": ("kpiod.commands.sitl",
+             "run the simulated vehicle behind the real protocols (A50 TCP/serial, ArduSub MAVLink/UDP)"),
     "fit": ("kpiod.commands.fit", "fit the Koopman model from teleop data, print Table 1, design gains"),
 }
 
