@@ -10,13 +10,17 @@ a simulated clock, and each wait steps the SITL by one tick (so a capture takes 
 and the vehicle sees the daemon's commands one tick later, as over a real link). The SITL's
 topside station sends the ground station's heartbeats, the engage command and the set-point.
 
-Captures (25 Hz; the vehicle has a 2 s input delay and boots armed in STABILIZE at 3 m):
+Captures (25 Hz; the vehicle boots armed in STABILIZE at 3 m, with a 2 s input delay except
+in `teleop`):
 
 - `nominal.kprec`: kpo (the shipped model, τ = 2 s), engaged at 4 s, a set-point step of
   (+1 m, +0.5 m, +0.5 m, +0.3 rad) at 5 s, flown to 22 s, then SIGTERM-style shutdown;
 - `dvl_dropout.kprec`: the same flight with the DVL silent from 9 s for 4 s (DEGRADED, HOLD);
 - `heartbeat_loss.kprec`: the autopilot's heartbeats stop at 9 s for 4 s (RELEASE);
-- `malformed_dvl.kprec`: garbage bytes, a torn JSON line and invalid reports in the DVL stream.
+- `malformed_dvl.kprec`: garbage bytes, a torn JSON line and invalid reports in the DVL stream;
+- `teleop.kprec`: never engaged; the topside joystick (MANUAL_CONTROL to the autopilot) flies
+  holds on each axis and a combined one, neutral in between — training data for
+  `kpiod.record.training`.
 
 `--forever DIR` ticks the nominal set-up without end, recording to DIR/rec/, and prints
 "ticking" once 100 ticks are on disk (the SIGKILL test then kills the process).
@@ -30,6 +34,7 @@ import os
 import select
 import sys
 import tempfile
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -40,7 +45,6 @@ from kpiod.sim.sitl import Sitl, SitlOptions
 from kpiod.sim.vehicle import SimConfig
 
 PERIOD_NS = round(DT_S * 1e9)
-T0_NS = 1_000_000_000_000
 START_DEPTH_M = 3.0
 ENGAGE_S = 4.0
 SETPOINT_S = 5.0
@@ -50,7 +54,7 @@ STEP = (1.0, 0.5, 0.5, 0.3)
 NOMINAL = [{"fault": "topside_engage", "at_s": ENGAGE_S},
            {"fault": "topside_setpoint", "x": STEP[0], "y": STEP[1], "z": START_DEPTH_M + STEP[2],
             "yaw": STEP[3], "at_s": SETPOINT_S}]
-CAPTURES: dict[str, tuple[float, list[dict]]] = {
+CAPTURES: dict[str, tuple[float, list[dict]]] = {  # name: (flight s, fault actions)
     "nominal": (22.0, NOMINAL),
     "dvl_dropout": (22.0, [*NOMINAL, {"fault": "dvl_silence", "duration_s": 4.0, "at_s": 9.0}]),
     "heartbeat_loss": (22.0, [*NOMINAL,
@@ -61,8 +65,17 @@ CAPTURES: dict[str, tuple[float, list[dict]]] = {
                              {"fault": "dvl_garbage", "bytes": 3000, "at_s": 11.0},
                              {"fault": "dvl_invalid", "duration_s": 1.0, "at_s": 13.0},
                              {"fault": "dvl_torn", "at_s": 15.5}]),
+    "teleop": (22.0, [{"fault": "topside_joystick", "x": x, "y": y, "z": z, "r": r, "at_s": at}
+                      for at, x, y, z, r in ((2.0, 600, 0, 500, 0), (5.0, 0, 0, 500, 0),
+                                             (6.0, 0, -500, 500, 0), (9.0, 0, 0, 500, 0),
+                                             (10.0, 0, 0, 700, 0), (12.0, 0, 0, 500, 0),
+                                             (13.0, 0, 0, 500, 400), (16.0, 0, 0, 500, 0),
+                                             (17.0, -500, 300, 350, -300),
+                                             (20.0, 0, 0, 500, 0))]),
 }
 """name → (seconds of flight before the shutdown, SITL fault actions)."""
+NO_DELAY = {"teleop"}
+"""Captures of a vehicle without input delay (training data, as the paper's §VI-B)."""
 
 CONFIG = """schema_version = 1
 [loop]
@@ -85,26 +98,26 @@ directory = "{state}/rec"
 
 
 class SimulatedClock:
-    """The shell's monotonic clock (ns); each wait for a deadline steps the SITL one tick."""
+    """The shell's monotonic clock (ns): real time runs between waits (so the recorded compute
+    and lateness are measured), and each wait for a deadline jumps to it after stepping the
+    SITL one tick. It starts at the real CLOCK_MONOTONIC, next to the recording's anchor."""
 
-    def __init__(self, sitl: Sitl, shell_fds: list[int]) -> None:
-        self.now_ns = T0_NS
+    def __init__(self, sitl: Sitl) -> None:
         self.sitl = sitl
-        self.shell_fds = shell_fds
-        self._stepped_for = -1
+        self.shell_fds: list[int] = []
+        self._base_ns = self._real_ns = time.monotonic_ns()
 
     def __call__(self) -> int:
-        return self.now_ns
+        return self._base_ns + time.monotonic_ns() - self._real_ns
 
     def wait_until(self, deadline_ns: int) -> None:
         """Deliver what the daemon sent last tick, step the vehicle, and let the daemon's
         sockets take what the SITL sent (loopback delivers within the send call)."""
-        if deadline_ns > self._stepped_for:
-            self._stepped_for = deadline_ns
-            self.sitl.poll(0.0)
-            self.sitl.step()
-            select.select(self.shell_fds, [], [], 0.0)
-        self.now_ns = max(self.now_ns, deadline_ns)
+        self.sitl.poll(0.0)
+        self.sitl.step()
+        select.select(self.shell_fds, [], [], 0.0)
+        if deadline_ns > self():
+            self._base_ns, self._real_ns = deadline_ns, time.monotonic_ns()
 
 
 def _shell(state: Path, sitl: Sitl, controller: str):
@@ -114,7 +127,7 @@ def _shell(state: Path, sitl: Sitl, controller: str):
                                     a50=ports["a50"], state=state,
                                     surface_hpa=sitl.vehicle.config.sensors.surface_pressure_hpa))
     startup = load(config, state, environ={})
-    clock = SimulatedClock(sitl, [])
+    clock = SimulatedClock(sitl)
     links = startup.links.open(clock=clock)
     clock.shell_fds = [fd for link in links.sources().values() if (fd := link.fileno()) >= 0]
     recorder = open_recorder(startup, state)
@@ -124,8 +137,9 @@ def _shell(state: Path, sitl: Sitl, controller: str):
     return shell, recorder
 
 
-def _sitl(faults: list[dict], seed: int) -> Sitl:
-    sim = replace(SimConfig(), seed=seed, initial_eta6=(0.0, 0.0, START_DEPTH_M, 0.0, 0.0, 0.0))
+def _sitl(faults: list[dict], seed: int, delay_s: float) -> Sitl:
+    sim = replace(SimConfig(), seed=seed, delay_s=delay_s,
+                  initial_eta6=(0.0, 0.0, START_DEPTH_M, 0.0, 0.0, 0.0))
     sitl = Sitl(SitlOptions(sim=sim, arm=True, topside=True))
     for action in faults:
         sitl.schedule(action)
@@ -133,14 +147,14 @@ def _sitl(faults: list[dict], seed: int) -> Sitl:
 
 
 def capture(out: Path, flight_s: float, faults: list[dict], *, controller: str = "kpo",
-            seed: int = 0) -> Path:
-    """Fly the SITL with the real shell for ``flight_s`` s, stop it as SIGTERM does, and move
-    the recording to ``out``."""
-    sitl = _sitl(faults, seed)
+            seed: int = 0, delay_s: float = SimConfig().delay_s) -> Path:
+    """Fly the SITL (input delay ``delay_s``) with the real shell for ``flight_s`` s, stop it
+    as SIGTERM does, and move the recording to ``out``."""
+    sitl = _sitl(faults, seed, delay_s)
     with tempfile.TemporaryDirectory(prefix="kpiod-capture-") as directory:
         shell, recorder = _shell(Path(directory), sitl, controller)
         try:
-            shell.scheduler.start(T0_NS)
+            shell.scheduler.start()
             for _ in range(round(flight_s / DT_S)):
                 shell.step()
             shell.request_stop()
@@ -156,8 +170,8 @@ def capture(out: Path, flight_s: float, faults: list[dict], *, controller: str =
 def tick_forever(state: Path) -> None:
     """The nominal set-up without end, its state and recording (``rec/*.kprec``) in ``state``;
     "ticking" on stdout once 100 ticks are on disk."""
-    shell, recorder = _shell(state, _sitl(NOMINAL, 0), "kpo")
-    shell.scheduler.start(T0_NS)
+    shell, recorder = _shell(state, _sitl(NOMINAL, 0, SimConfig().delay_s), "kpo")
+    shell.scheduler.start()
     for _ in range(100):
         shell.step()
     recorder.flush(timeout=5.0)
@@ -177,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for name in args.only:
         flight_s, faults = CAPTURES[name]
-        path = capture(Path(args.out) / f"{name}.kprec", flight_s, faults)
+        path = capture(Path(args.out) / f"{name}.kprec", flight_s, faults,
+                       delay_s=0.0 if name in NO_DELAY else SimConfig().delay_s)
         print(f"{path}: {path.stat().st_size} bytes", file=sys.stderr)
     return 0
 

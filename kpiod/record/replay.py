@@ -138,12 +138,14 @@ class ReplayResult:
 
 @dataclass(slots=True)
 class RecordedTick:
-    """One tick as recorded: the core's inputs and the recorded outputs per compared channel."""
+    """One tick as recorded: the core's inputs, the recorded outputs per compared channel and
+    the ``state`` summary (None when it is missing)."""
 
     tick: int
     now_ns: int
     rx: Rx
     outputs: dict[int, list[Any]]
+    state: Any = None
     complete: bool = False
 
 
@@ -218,6 +220,8 @@ class RecordedTicks:
                 self.lost.append(LostFrames(frame.tick, _name(channel), 1, "malformed"))
         elif channel in group.outputs:
             group.outputs[channel].append(payload)
+        elif channel == Channel.STATE:
+            group.state = payload
         elif channel == Channel.TIMING:
             group.complete = True
 
