@@ -9,7 +9,9 @@ the same data and the Fossen model linearised at the data's RMS speed.
 
 Gains: for every controller that needs them and every link length h in DESIGN_H, the link is
 designed on the model the predictor runs (re-lifted, reduced) and stored in the model file with
-its radius and time constant (`kpiod/control/design.py`). Same data and seed → same file bytes.
+its radius and time constant (`kpiod/control/design.py`): DARE + α search for the chains, the
+diagonal structured gain for kpio-exact (it beat the DARE gain in closed loop, docs/control.md).
+Same data and seed → same file bytes.
 """
 
 from __future__ import annotations
@@ -76,7 +78,8 @@ def run(args) -> int:
         for name, hs in (("kpio-exact", (0,)), ("kpo", DESIGN_H), ("kpio", DESIGN_H)):
             for h in hs:
                 print(f"designing {name} h = {h} …", file=sys.stderr)
-                gains, meta = design_link(model, name, h, relift=True)
+                structure = "diagonal" if name == "kpio-exact" else "dare"
+                gains, meta = design_link(model, name, h, relift=True, structure=structure)
                 key = f"{name}/h{h}"
                 arrays[key + "/K"] = gains["K"]
                 arrays[key + "/K_full"] = gains["K_full"]

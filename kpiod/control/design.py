@@ -40,6 +40,30 @@ class ObserverWeights:
         return np.diag(q), np.diag(r)
 
 
+@dataclass(frozen=True)
+class DiagonalGains:
+    """A structured observer gain: κ on each measured component's own row, ℓ on its discrepancy.
+
+    In closed loop on the simulated Heavy (docs/control.md) this beat the DARE gains, whose
+    cross-couplings through the lifted model amplify the heave and yaw model errors.
+    """
+
+    k_pose: float = 0.5
+    k_velocity: float = 0.5
+    l_pose: float = 0.01
+    l_velocity: float = 0.01
+
+    def matrix(self, ext: ExtendedModel) -> np.ndarray:
+        K = np.zeros((ext.size, 8))
+        K[0:4, 0:4] = self.k_pose * np.eye(4)
+        K[4:8, 4:8] = self.k_velocity * np.eye(4)
+        if ext.integral:
+            n_z = ext.size - 8
+            K[n_z:n_z + 4, 0:4] = self.l_pose * np.eye(4)
+            K[n_z + 4:, 4:8] = self.l_velocity * np.eye(4)
+        return K
+
+
 def dare_gain(ext: ExtendedModel, weights: ObserverWeights) -> np.ndarray:
     """Predictor-form observer gain K (n_e × 8) from the dual discrete algebraic Riccati equation."""
     from scipy.linalg import solve_discrete_are
@@ -81,15 +105,23 @@ def alpha_search(ext: ExtendedModel, K0: np.ndarray, h: int,
 
 def design_link(model, name: str, h: int, *, relift: bool,
                 weights: ObserverWeights = ObserverWeights(),
-                alpha_max: tuple[float, float] = (1.0, 1.0)) -> tuple[dict, dict]:
+                alpha_max: tuple[float, float] = (1.0, 1.0),
+                structure: str = "dare", diagonal: DiagonalGains = DiagonalGains()) -> tuple[dict, dict]:
     """Design one link for controller `name` ("kpio", "kpo" or "kpio-exact", the latter h = 0).
 
+    structure "dare": K₀ from the dual DARE with `weights`; "diagonal": K₀ = `diagonal`'s matrix.
+    For h = 0 K₀ is used as is; for h > 0 it is scaled by the α search.
     Returns (arrays, meta): arrays "K" (on the model the predictor runs, for the check) and
     "K_full" (embedded in the predictor's full state); meta with α, radius, time constant.
     """
     integral = name != "kpo"
     ext = extended_model(model, relift=relift, integral=integral)
-    K0 = dare_gain(ext, weights)
+    if structure == "dare":
+        K0 = dare_gain(ext, weights)
+    elif structure == "diagonal":
+        K0 = diagonal.matrix(ext)
+    else:
+        raise ValueError(f"gain structure must be 'dare' or 'diagonal', got {structure!r}")
     n_z = ext.size - (8 if integral else 0)
     if h == 0:
         alpha_z, alpha_d, radius = 1.0, 1.0, link_radius(ext.A, K0 @ ext.C, 0)
@@ -100,5 +132,6 @@ def design_link(model, name: str, h: int, *, relift: bool,
     K[n_z:] *= alpha_d
     meta = {"h": h, "alpha_z": alpha_z, "alpha_d": alpha_d, "radius": radius,
             "time_constant_s": time_constant_s(radius, model.dt_s), "relift": relift,
-            "form": ext.form, "weights": asdict(weights)}
+            "form": ext.form, "structure": structure,
+            "weights": asdict(weights) if structure == "dare" else asdict(diagonal)}
     return {"K": K, "K_full": embed_gain(K, ext, model.observables.size)}, meta
