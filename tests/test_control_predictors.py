@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,3 +157,38 @@ def test_chain_is_undisturbed_by_measured_yaw_dithering_across_pi():
     away = dithered_yaw_predictions(ChainPredictor(model, gains["K_full"], TAU, 10), math.pi / 2)
     assert np.max(np.abs((across - math.pi) - (away - math.pi / 2))) < 1e-9
     assert np.max(np.abs(np.diff(across))) < 1.0
+
+
+def dithered_run(name, centre, steps=300):
+    """(predicted yaw − centre, commands) of a shipped controller while the measured yaw dithers
+    ±1 mrad around `centre`, reported in (−π, π] as an autopilot does."""
+    from kpiod.control.cascade import CascadeGains
+    from kpiod.control.controller import build_controller
+    from kpiod.model.modelfile import load_model
+
+    mf = load_model(Path(__file__).parents[1] / "kpiod" / "data" / "default_model.npz")
+    ctl = build_controller(name, mf, CascadeGains(), 2.0)
+    y = np.array([0.0, 0.0, 3.0, centre, 0, 0, 0, 0])
+    ctl.reset(y)
+    ref = np.array([0.0, 0.0, 3.0, centre])
+    yaws, commands = [], []
+    for k in range(steps):
+        y[3] = math.remainder(centre + (1e-3 if k % 2 else -1e-3), 2 * math.pi)
+        u = ctl.step(y, ALL_VALID, ref, engaged=k > 60)
+        yaws.append(ctl.prediction[3] - centre)
+        commands.append(u.copy())
+        ctl.commit(u, np.zeros(4, dtype=bool))
+    return np.array(yaws), np.array(commands)
+
+
+@pytest.mark.parametrize("name", ["kpio", "kpo", "pid", "kpio-exact"])
+def test_every_controller_is_undisturbed_when_measured_yaw_dithers_across_pi(name):
+    """Shipped model and gains: the same dither across ±π as around π/2 gives the same
+    predictions (shifted) and the same commands — the wrap injects no 2π anywhere."""
+    yaw_a, u_a = dithered_run(name, math.pi)
+    yaw_b, u_b = dithered_run(name, math.pi / 2)
+    wrapped = np.array([math.remainder(d, 2 * math.pi) for d in yaw_a - yaw_b])
+    assert np.max(np.abs(wrapped)) < 1e-6
+    np.testing.assert_allclose(u_a[:, 2:], u_b[:, 2:], rtol=1e-6, atol=1e-6)  # heave, yaw
+    np.testing.assert_allclose(np.hypot(u_a[:, 0], u_a[:, 1]), np.hypot(u_b[:, 0], u_b[:, 1]),
+                               rtol=1e-6, atol=1e-6)  # horizontal force: rotated, same size
