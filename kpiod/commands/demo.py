@@ -160,9 +160,12 @@ class DaemonProcess:
         self.events: list[dict] = []
         self.eof = False
 
-    def wait_event(self, name: str, timeout_s: float = 10.0, **match) -> dict:
-        """The first event `name` (with the given field values) logged so far or within the
-        timeout; `ProcessError` when the daemon exits or stays silent about it."""
+    def wait_event(self, name: str, timeout_s: float = 10.0, after_tick: int = -1,
+                   **match) -> dict:
+        """The first event `name` with a tick after `after_tick` and the given field values,
+        logged so far or within the timeout; `ProcessError` when the daemon exits or stays
+        silent about it."""
+        match = {"tick": lambda tick: tick is None or tick > after_tick, **match}
         for event in self.events:
             if _matches(event, name, match):
                 return event
@@ -184,7 +187,8 @@ class DaemonProcess:
             self.events.append(event)
             if _matches(event, name, match):
                 return event
-        raise ProcessError(f"kpiod run: no {name!r} event {match or ''} "
+        shown = {k: v for k, v in match.items() if not callable(v)}
+        raise ProcessError(f"kpiod run: no {name!r} event {shown or ''} after tick {after_tick} "
                            f"({'exited' if self.eof else f'within {timeout_s} s'})")
 
     def drain(self, timeout_s: float = STOP_TIMEOUT_S) -> list[dict]:
@@ -212,7 +216,9 @@ def _parse_log_line(line: str) -> dict | None:
 
 
 def _matches(event: dict, name: str, match: dict) -> bool:
-    return event.get("event") == name and all(event.get(k) == v for k, v in match.items())
+    """The event is `name` and each field equals its value (or passes it, when callable)."""
+    return event.get("event") == name and all(
+        v(event.get(k)) if callable(v) else event.get(k) == v for k, v in match.items())
 
 
 class ControlClient:
