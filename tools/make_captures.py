@@ -23,7 +23,7 @@ in `teleop`):
   `kpiod.record.training`.
 
 `--forever DIR` ticks the nominal set-up without end, recording to DIR/rec/, and prints
-"ticking" once 100 ticks are on disk (the SIGKILL test then kills the process).
+"ticking" once 150 ticks are on disk, engaged (the SIGKILL test then kills the process).
 """
 
 from __future__ import annotations
@@ -98,17 +98,22 @@ directory = "{state}/rec"
 
 
 class SimulatedClock:
-    """The shell's monotonic clock (ns): real time runs between waits (so the recorded compute
-    and lateness are measured), and each wait for a deadline jumps to it after stepping the
-    SITL one tick. It starts at the real CLOCK_MONOTONIC, next to the recording's anchor."""
+    """Simulated CLOCK_MONOTONIC (ns) for the shell's scheduler: each wait for a deadline steps
+    the SITL one tick and jumps to the deadline, so no tick is ever late and a capture is the
+    same on every run. ``measured`` adds the real time since that jump: the shell times the
+    step with it, so the recorded compute time is real. It starts at the real clock, next to
+    the recording's anchor."""
 
     def __init__(self, sitl: Sitl) -> None:
         self.sitl = sitl
         self.shell_fds: list[int] = []
-        self._base_ns = self._real_ns = time.monotonic_ns()
+        self.now_ns = self._real_ns = time.monotonic_ns()
 
     def __call__(self) -> int:
-        return self._base_ns + time.monotonic_ns() - self._real_ns
+        return self.now_ns
+
+    def measured(self) -> int:
+        return self.now_ns + time.monotonic_ns() - self._real_ns
 
     def wait_until(self, deadline_ns: int) -> None:
         """Deliver what the daemon sent last tick, step the vehicle, and let the daemon's
@@ -116,8 +121,7 @@ class SimulatedClock:
         self.sitl.poll(0.0)
         self.sitl.step()
         select.select(self.shell_fds, [], [], 0.0)
-        if deadline_ns > self():
-            self._base_ns, self._real_ns = deadline_ns, time.monotonic_ns()
+        self.now_ns, self._real_ns = max(self.now_ns, deadline_ns), time.monotonic_ns()
 
 
 def _shell(state: Path, sitl: Sitl, controller: str):
@@ -132,7 +136,7 @@ def _shell(state: Path, sitl: Sitl, controller: str):
     clock.shell_fds = [fd for link in links.sources().values() if (fd := link.fileno()) >= 0]
     recorder = open_recorder(startup, state)
     shell = Shell(startup.core, startup.rx_type, links, log=make_logger(io.StringIO()),
-                  clock=clock, scheduler=Scheduler(PERIOD_NS, clock, clock.wait_until),
+                  clock=clock.measured, scheduler=Scheduler(PERIOD_NS, clock, clock.wait_until),
                   recorder=recorder)
     return shell, recorder
 
@@ -169,10 +173,10 @@ def capture(out: Path, flight_s: float, faults: list[dict], *, controller: str =
 
 def tick_forever(state: Path) -> None:
     """The nominal set-up without end, its state and recording (``rec/*.kprec``) in ``state``;
-    "ticking" on stdout once 100 ticks are on disk."""
+    "ticking" on stdout once 150 ticks (engaged, flying to the set-point) are on disk."""
     shell, recorder = _shell(state, _sitl(NOMINAL, 0, SimConfig().delay_s), "kpo")
     shell.scheduler.start()
-    for _ in range(100):
+    for _ in range(150):
         shell.step()
     recorder.flush(timeout=5.0)
     print("ticking", flush=True)

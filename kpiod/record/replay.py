@@ -21,8 +21,9 @@ or compared frame is a difference at its tick: the output there can no longer be
 identical. A skipped span whose channel never shows a gap is booked on channel ``unknown``.
 
 What-if mode (``controller``, ``config_override`` or ``model_override`` given): the same inputs
-under other settings; nothing is compared, and the result carries ``whatif_metrics``: design §9
-on the *estimated* state. The recorded inputs are open loop — the vehicle did not respond to the
+under other settings, compared as always (the first difference is where the new settings first
+change the output), and the result also carries ``metrics``: design §9 on the *estimated* state
+(``WhatIfTrace.metrics``). The recorded inputs are open loop — the vehicle did not respond to the
 new commands — so the estimated pose is the recorded flight's under every controller; what the
 settings change is the reference timing, the commands and the predictor's ŷ[k+τ].
 """
@@ -30,6 +31,7 @@ settings change is the reference timing, the commands and the predictor's ŷ[k+�
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -41,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgpack
 import numpy as np
 
 from kpiod.config import Config, ConfigError, model_path, parse_config
@@ -61,6 +64,7 @@ _RX_FIELD = {
     Channel.RX_CTL: "ctl",
 }
 _FLOAT = struct.Struct("<d")
+_ITEM_HEAD = struct.Struct("<BI")
 UNKNOWN_CHANNEL = "unknown"
 
 
@@ -91,7 +95,7 @@ class LostFrames:
 
 @dataclass(slots=True)
 class ReplayResult:
-    """What one replay found. ``metrics`` is set in what-if mode (and nothing is compared)."""
+    """What one replay found; ``metrics`` only in what-if mode."""
 
     ticks: int = 0
     first_tick: int | None = None
@@ -104,11 +108,14 @@ class ReplayResult:
     incomplete_tick: int | None = None
     """The last tick, not replayed because the recording ends before its ``timing`` frame."""
     elapsed_s: float = 0.0
+    output_sha256: str = ""
+    """SHA-256 of everything the replayed core produced (module ``OutputDigest``): equal
+    across runs, processes and machines exactly when the outputs are bit for bit equal."""
     metrics: dict[str, Any] | None = None
 
     @property
     def identical(self) -> bool:
-        return self.metrics is None and self.first_difference is None
+        return self.first_difference is None
 
     @property
     def ticks_per_s(self) -> float:
@@ -127,6 +134,7 @@ class ReplayResult:
             "bad_frames": self.bad_frames,
             "torn_tail": self.torn_tail,
             "incomplete_tick": self.incomplete_tick,
+            "output_sha256": self.output_sha256,
         }
         if self.metrics is not None:
             out["metrics"] = self.metrics
@@ -345,15 +353,16 @@ def _decoded(channel: int, payload: Any) -> Any:
     return payload
 
 
-def _describe(channel: int, payload: Any) -> str:
-    decoded = _decoded(channel, payload)
-    if isinstance(decoded, dict):
-        text = json.dumps(decoded, default=repr, separators=(",", ":"))
-    elif isinstance(decoded, bytes):
-        text = decoded.hex()
-    else:
-        text = repr(decoded)
-    return text if len(text) <= 200 else text[:197] + "..."
+def _describe(channel: int, recorded: Any, produced: Any) -> str:
+    """What differs between two items: the differing fields of decoded ones, else both."""
+    a, b = _decoded(channel, recorded), _decoded(channel, produced)
+    if isinstance(a, dict) and isinstance(b, dict):
+        kind = a.get("mavpackettype", "")
+        fields = [f"{key} {a.get(key)!r} → {b.get(key)!r}" for key in {**a, **b}
+                  if not _same_bits(a.get(key), b.get(key))]
+        return f"{kind} {', '.join(fields[:4])}{' …' if len(fields) > 4 else ''}".strip()
+    texts = [x.hex() if isinstance(x, bytes) else repr(x) for x in (a, b)]
+    return " → ".join(t if len(t) <= 120 else t[:117] + "..." for t in texts)
 
 
 def compare_outputs(channel: int, recorded: list[Any], produced: list[Any],
@@ -369,8 +378,8 @@ def compare_outputs(channel: int, recorded: list[Any], produced: list[Any],
     if all(same):
         return f"recorded {len(recorded)} items, replayed {len(produced)}"
     i = same.index(False)
-    return (f"item {i + 1} of {len(recorded)}: recorded {_describe(channel, recorded[i])}, "
-            f"replayed {_describe(channel, produced[i])}")
+    return f"item {i + 1} of {len(recorded)} (recorded → replayed): " \
+        f"{_describe(channel, recorded[i], produced[i])}"
 
 
 def produced_outputs(core: Core, tx: Any) -> dict[int, list[Any]]:
@@ -382,6 +391,25 @@ def produced_outputs(core: Core, tx: Any) -> dict[int, list[Any]]:
         Channel.TX_CTL: tx.ctl,
         Channel.COMMAND: [split_summary(core.summary)[Channel.COMMAND]],
     }
+
+
+class OutputDigest:
+    """SHA-256 over a replay's outputs: per tick, per compared channel, every item's bytes (a
+    summary as msgpack with float64, as recorded), each preceded by channel id and length."""
+
+    def __init__(self) -> None:
+        self._sha = hashlib.sha256()
+        self._pack = msgpack.Packer(use_single_float=False, use_bin_type=True).pack
+
+    def add(self, produced: dict[int, list[Any]]) -> None:
+        for channel in COMPARED:
+            for item in produced[channel]:
+                data = item if isinstance(item, bytes) else self._pack(item)
+                self._sha.update(_ITEM_HEAD.pack(channel, len(data)))
+                self._sha.update(data)
+
+    def hexdigest(self) -> str:
+        return self._sha.hexdigest()
 
 
 # --- what-if metrics ------------------------------------------------------------------------------
@@ -498,6 +526,7 @@ def replay(
         result = ReplayResult()
         trace = WhatIfTrace() if whatif else None
         differences: list[Difference] = []
+        digest = OutputDigest()
         started = time.perf_counter()
         for recorded in ticks:
             tx, events = core.step(recorded.tick, recorded.now_ns, recorded.rx)
@@ -507,8 +536,8 @@ def replay(
             result.last_tick = recorded.tick
             if trace is not None:
                 trace.add(core, recorded.outputs[Channel.COMMAND], events)
-                continue
             produced = produced_outputs(core, tx)
+            digest.add(produced)
             for channel in COMPARED:
                 detail = compare_outputs(channel, recorded.outputs[channel], produced[channel],
                                          tolerance)
@@ -518,13 +547,13 @@ def replay(
                         differences.append(Difference(recorded.tick, _name(channel), detail))
                     break
         result.elapsed_s = time.perf_counter() - started
+        result.output_sha256 = digest.hexdigest()
         result.lost = ticks.lost
         result.bad_frames = ticks.bad_frames
         result.torn_tail = ticks.torn_tail
         result.incomplete_tick = ticks.incomplete_tick
         if trace is not None:
             result.metrics = trace.metrics(core)
-            return result
         compared = {_name(c) for c in (Channel.TICK, *RX_CHANNELS, *COMPARED)} | {UNKNOWN_CHANNEL}
         losses = [Difference(lost.tick, lost.channel, f"{lost.count} frame(s) lost ({lost.cause})")
                   for lost in ticks.lost if lost.channel in compared]

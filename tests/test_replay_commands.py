@@ -1,0 +1,104 @@
+"""The `kpiod replay`, `kpiod record-info` and `kpiod export` commands: exit codes (0 identical,
+1 naming the first differing tick and channel, 2 for a bad file), the JSON shape, what-if
+output, and the summary and CSV of a recording."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from kpiod.commands import export, record_info
+from kpiod.commands import replay as replay_command
+from kpiod.record.format import encode_header
+from kpiod.record.reader import RecordingReader
+
+DATA = Path(__file__).parent / "data"
+NOMINAL = DATA / "dvl_dropout.kprec"
+
+
+def run(module, argv: list[str]) -> int:
+    parser = argparse.ArgumentParser()
+    module.add_arguments(parser)
+    return module.run(parser.parse_args(argv))
+
+
+def edited(tmp_path: Path) -> Path:
+    """The capture with one cascade gain changed in its header's config."""
+    data = NOMINAL.read_bytes()
+    with RecordingReader(NOMINAL) as reader:
+        header, first = reader.header, next(iter(reader)).offset
+    text = header.config_text.replace("ki_vel = [40.0,", "ki_vel = [80.0,")
+    path = tmp_path / "edited.kprec"
+    path.write_bytes(encode_header(dataclasses.replace(header, config_text=text)) + data[first:])
+    return path
+
+
+def test_replay_exits_0_with_the_json_shape_for_an_identical_recording(capsys):
+    assert run(replay_command, [str(NOMINAL), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["identical"] is True and out["first_difference"] is None
+    assert out["ticks"] == 560 and out["ticks_per_s"] > 0
+
+
+def test_replay_exits_1_naming_the_first_differing_tick_and_channel(tmp_path, capsys):
+    assert run(replay_command, [str(edited(tmp_path))]) == 1
+    text = capsys.readouterr().out
+    assert "first difference at tick 101 on tx.autopilot: " in text  # engaged at tick 101
+    assert "ticks differ" in text
+
+
+@pytest.mark.parametrize("content", [None, b"", b"KPIOREC\0" + b"\x00" * 40, b"garbage" * 10])
+def test_replay_exits_2_for_a_missing_or_unreadable_file(tmp_path, capsys, content):
+    path = tmp_path / "bad.kprec"
+    if content is not None:
+        path.write_bytes(content)
+    assert run(replay_command, [str(path)]) == 2
+    assert "kpiod replay:" in capsys.readouterr().err
+
+
+def test_replay_exits_2_for_a_bad_what_if_config_or_model(tmp_path, capsys):
+    config = tmp_path / "bad.toml"
+    config.write_text('schema_version = 1\n[loop]\nrate_hz = "25"\n')
+    assert run(replay_command, [str(NOMINAL), "--config", str(config)]) == 2
+    assert "$.loop.rate_hz" in capsys.readouterr().err
+    assert run(replay_command, [str(NOMINAL), "--model", str(tmp_path / "none.npz")]) == 2
+    assert "no such model file" in capsys.readouterr().err
+
+
+def test_replay_what_if_prints_metrics_and_exits_0(capsys):
+    assert run(replay_command, [str(NOMINAL), "--controller", "pid", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["metrics"]["controller"] == "pid" and out["identical"] is False
+    reasons = [f["reason"] for f in out["metrics"]["failsafes"]]
+    assert "dvl_gap" in reasons  # the recorded DVL dropout drives the new controller's safety
+
+
+def test_record_info_prints_the_summary_and_json(capsys):
+    assert run(record_info, [str(NOMINAL)]) == 0
+    text = capsys.readouterr().out
+    assert "largest rx.dvl gap: 4.00 s" in text and "dvl_lost" in text
+    assert run(record_info, [str(NOMINAL), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["ticks"] == 560 and info["channels"]["tick"]["frames"] == 560
+
+
+def test_record_info_and_export_exit_2_for_a_bad_file(tmp_path, capsys):
+    path = tmp_path / "bad.kprec"
+    path.write_bytes(b"nothing")
+    assert run(record_info, [str(path)]) == 2
+    assert run(export, [str(path), "--csv", str(tmp_path / "csv")]) == 2
+    err = capsys.readouterr().err
+    assert "kpiod record-info:" in err and "kpiod export:" in err
+
+
+def test_export_writes_a_csv_per_summary_channel(tmp_path, capsys):
+    assert run(export, [str(NOMINAL), "--csv", str(tmp_path)]) == 0
+    assert "command:" in capsys.readouterr().out
+    with open(tmp_path / "command.csv", newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert len(rows) == 560 and {"tick", "u_req_x", "stick_yaw"} <= set(rows[0])
