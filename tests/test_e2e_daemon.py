@@ -240,3 +240,56 @@ def test_sigkill_then_restart_sends_neutral_then_release_before_any_command(flig
     f.engage()
     assert f.stop() == 0
     assert phases(overrides(f.recording))[:3] == ["neutral", "release", "command"]
+
+
+def transitions_after(f: Flight, tick: int) -> list[dict]:
+    return [e for e in f.daemon.events if e.get("event") == "failsafe" and e["tick"] > tick]
+
+
+def run_until(f: Flight, tick: int) -> dict:
+    """Poll `status` (one reply a tick) until the daemon's tick passes `tick`."""
+    while True:
+        status = f.ctl.request(cmd="status")
+        if status["tick"] > tick:
+            return status
+
+
+def test_a_strangers_mavlink_is_ignored_and_counted(flight_factory):
+    f = flight_factory()
+    nominal = f.engage()
+    f.sitl.send({"fault": "stranger_telemetry", "duration_s": 2.0})
+    stranger = f.daemon.wait_event("stranger", 10.0, sysid=2)
+    status = run_until(f, stranger["tick"] + 50)
+    assert status["state"] == "NOMINAL" and status["counters"]["strangers"] > 0
+    assert abs(status["y"][3]) < 0.5  # its yaw + π never reached the estimate
+    assert status["mode"] == "stabilize"  # nor its MANUAL heartbeat
+    assert f.stop() == 0
+    assert [e["to"] for e in transitions_after(f, nominal["tick"])] == ["IDLE"]  # the SIGTERM
+
+
+def test_garbage_and_a_torn_report_on_the_dvl_socket_do_not_stop_the_loop(flight_factory):
+    f = flight_factory()
+    nominal = f.engage()
+    before = f.ctl.request(cmd="status")["counters"]["dvl_errors"]
+    assert f.sitl.send({"fault": "dvl_garbage", "bytes": 256}) == {"ok": "dvl_garbage"}
+    assert f.sitl.send({"fault": "dvl_torn"}) == {"ok": "dvl_torn"}
+    start = f.ctl.request(cmd="status")["tick"]
+    status = run_until(f, start + 50)
+    assert status["state"] == "NOMINAL" and all(status["valid"])
+    assert status["counters"]["dvl_errors"] > before
+    assert f.stop() == 0
+    assert [e["to"] for e in transitions_after(f, nominal["tick"])] == ["IDLE"]
+
+
+def test_a_competing_joystick_stream_disengages_with_neutral_then_release(flight_factory):
+    f = flight_factory()
+    f.engage()
+    f.sitl.send({"fault": "topside_joystick", "x": 300, "y": 0, "z": 500, "r": 0,
+                 "duration_s": 3.0})
+    released = f.daemon.wait_event("failsafe", 10.0, to="RELEASE")
+    assert released["reason"] == "competing_pilot"
+    competing = f.daemon.wait_event("competing_pilot")
+    assert competing["message"] == "MANUAL_CONTROL" and competing["tick"] <= released["tick"]
+    assert f.stop() == 0
+    after = [(t, ch) for t, ch in overrides(f.recording) if t >= released["tick"]]
+    assert phases(after)[:2] == ["neutral", "release"] and "command" not in phases(after)
