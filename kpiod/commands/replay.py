@@ -5,7 +5,8 @@ compares the output with what was recorded. Exit codes: 0 identical, 1 a differe
 differing tick and channel are named), 2 a bad or unreadable file (recording, config, model).
 
 With `--controller`, `--config` or `--model` it replays the same inputs under those settings
-(what-if) and prints design §9 metrics of the estimated state instead (exit 0).
+(what-if): it prints design §9 metrics of the estimated state besides the first difference from
+the recording, and exits 0 (a bad file still exits 2).
 `--json` prints `{"identical", "ticks", "ticks_per_s", "first_difference": null or {"tick",
 "channel", "detail"}, …}`.
 """
@@ -44,7 +45,7 @@ def _text(result: ReplayResult) -> str:
                      f"({lost.cause})")
     if result.metrics is not None:
         lines.append(json.dumps(result.metrics, indent=2, default=float))
-    elif result.first_difference is None:
+    if result.first_difference is None:
         lines.append("identical")
     else:
         first = result.first_difference
