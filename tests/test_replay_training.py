@@ -32,10 +32,12 @@ def test_one_sample_per_tick_mostly_valid(run):
 
 def test_the_command_is_the_force_of_the_reported_sticks(run):
     # ArduSub: MANUAL_CONTROL x = 600 → ch5 = 1500 + 0.4 · gain 0.5 · 600 = 1620 µs
-    expected = RcActuator("stabilize").force_from_sticks([stick_from_pwm(1620), 0, 0, 0],
-                                                         np.zeros(4))
+    actuator = RcActuator("stabilize")
+    expected = actuator.force_from_sticks([stick_from_pwm(1620), 0, 0, 0], np.zeros(4))
+    neutral = actuator.force_from_sticks([0, 0, 0, 0], np.zeros(4))
     np.testing.assert_allclose(run.u[list(SURGE_HOLD)], np.tile(expected, (len(SURGE_HOLD), 1)))
-    assert expected[0] > 10.0 and np.all(run.u[:40] == 0.0)
+    np.testing.assert_allclose(run.u[30:70], np.tile(neutral, (40, 1)))  # sticks centred
+    assert expected[0] > 10.0 and run.valid[30:70].all()
 
 
 def test_the_velocity_follows_the_command(run):
