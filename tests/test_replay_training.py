@@ -36,8 +36,8 @@ def test_the_command_is_the_force_of_the_reported_sticks(run):
     expected = actuator.force_from_sticks([stick_from_pwm(1620), 0, 0, 0], np.zeros(4))
     neutral = actuator.force_from_sticks([0, 0, 0, 0], np.zeros(4))
     np.testing.assert_allclose(run.u[list(SURGE_HOLD)], np.tile(expected, (len(SURGE_HOLD), 1)))
-    np.testing.assert_allclose(run.u[30:70], np.tile(neutral, (40, 1)))  # sticks centred
-    assert expected[0] > 10.0 and run.valid[30:70].all()
+    np.testing.assert_allclose(run.u[30:50], np.tile(neutral, (20, 1)))  # centred until 2 s
+    assert expected[0] > 10.0 and run.valid[30:50].all()
 
 
 def test_the_velocity_follows_the_command(run):
