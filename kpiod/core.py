@@ -8,8 +8,10 @@ topside link; control-socket JSON lines) → sensor board / estimator y[k] → s
 failsafe state) → set-point → controller (its predictors run while disengaged, fed the command
 the autopilot reports applied) → command limits → actuator (force → sticks) → injected delay
 (optional) → output encoding (RC_CHANNELS_OVERRIDE of ch1–6 every tick while commanding, or
-MANUAL_CONTROL) → telemetry (HEARTBEAT 1 Hz, SET_MESSAGE_INTERVAL at start and re-asserted,
-NAMED_VALUE_FLOAT ~2 Hz, STATUSTEXT on transitions).
+MANUAL_CONTROL; or, with output = "can", the allocation onto the eight thrusters and one
+DroneCAN esc.RawCommand transfer on `tx.can` per tick) → telemetry (HEARTBEAT 1 Hz,
+SET_MESSAGE_INTERVAL at start and re-asserted, NAMED_VALUE_FLOAT ~2 Hz, STATUSTEXT on
+transitions).
 
 Trust: telemetry is taken only from the autopilot's (system, component 1); engage/disengage
 (COMMAND_LONG MAV_CMD_USER_1 / MAV_CMD_USER_2 to the daemon's ids, answered with COMMAND_ACK)
@@ -45,9 +47,11 @@ import numpy as np
 from kpiod.config import Config, ConfigError, cascade_gains, parse_mission, ticks
 from kpiod.control.actuator import RcActuator, pwm_from_stick, stick_from_pwm
 from kpiod.control.controller import ControllerBuildError, build_controller
+from kpiod.control.thrusters import ThrusterAllocator
 from kpiod.estimator import NAMES, PSI, Estimator, X, Y, Z
 from kpiod.protocol.a50_json import A50JsonDecoder
 from kpiod.protocol.a50_serial import A50SerialDecoder
+from kpiod.protocol.dronecan import encode_esc_raw_command, esc_command_from_output
 from kpiod.protocol.dvl_records import DvlPosition, DvlVelocity
 from kpiod.protocol.mavlink import (
     MavlinkCodec,
@@ -170,10 +174,15 @@ class Core:
         self.config = config
         ap, s, rate = config.autopilot, config.safety, config.loop.rate_hz
         self.dt = 1.0 / rate
+        self.thrusters: ThrusterAllocator | None = None
+        """The CAN path's allocation u → eight motor outputs (None on the MAVLink paths)."""
         if ap.output == "can":
-            raise CoreBuildError("autopilot.output = 'can' is not available in this build: it "
-                                 "needs kpiod.protocol.dronecan (esc.RawCommand frames) and a "
-                                 "thruster-force actuator; use 'rc_override'")
+            if ticks(config.delay.delay_s, rate):
+                raise CoreBuildError("delay.delay_s > 0 is not available with autopilot.output "
+                                     "= 'can' (the injected delay holds sticks, not thruster "
+                                     "outputs); use 'rc_override' to inject a delay")
+            self.thrusters = ThrusterAllocator(
+                roll_pitch_kp=config.can.roll_pitch_kp_nm_per_rad)
         self._check_model(model_file)
         try:
             self.controller = build_controller(
@@ -229,6 +238,10 @@ class Core:
         self.sticks = np.zeros(4)
         self.sticks_out = np.zeros(4)
         self.saturated = np.zeros(4, dtype=bool)
+        self.outputs = np.zeros(8)
+        """Motor outputs of T1–T8 in [−1, 1] (output = "can"; ArduSub's convention)."""
+        self._esc_values = [0] * (max(config.can.esc_index) + 1)
+        self._can_transfer_id = 0
         self._rc_sticks = np.zeros(4)
         self._rc_force = np.zeros(4)
         self._nothing_valid = np.zeros(8, dtype=bool)
@@ -644,10 +657,18 @@ class Core:
             self.u_req[:] = 0.0
         if controlled or state == State.SURFACE:
             self.limiter.limit(self.u_req, self.u_cmd)
-            self.actuator.apply(self.u_cmd, self.sticks, self.u_applied, self.saturated)
+            if self.thrusters is None:
+                self.actuator.apply(self.u_cmd, self.sticks, self.u_applied, self.saturated)
+            else:  # roll/pitch hold on the attitude while fresh (P only: no p, q measured)
+                est = self.estimator
+                attitude = ((est.roll, est.pitch, 0.0, 0.0) if est.attitude_watch.fresh(tick)
+                            else None)
+                self.thrusters.apply(self.u_cmd, attitude, self.outputs, self.u_applied,
+                                     self.saturated)
         else:  # neutral (HOLD with hold_action "neutral") or the pilot's
             self.u_cmd[:] = 0.0
             self.sticks[:] = 0.0
+            self.outputs[:] = 0.0
             self.saturated[:] = False
             if state not in ENGAGED and self._rc.fresh(tick):
                 np.copyto(self.u_applied, self._rc_force)  # what the autopilot reports applied
@@ -689,11 +710,16 @@ class Core:
             np.copyto(self.sticks_out, self.sticks)
 
     def _output(self, tick: int, tx: Tx, events: list) -> None:
-        """ch1–6 first; then, once the start-up sequence is over and until shutdown, the
-        telemetry: STATUSTEXT per transition, HEARTBEAT, interval requests, state values."""
-        frame = self._override_frame(self.overrides.next())
-        if frame is not None:
-            tx.autopilot.append(frame)
+        """ch1–6 (output = "can": the ESC transfer) first; then, once the start-up sequence is
+        over and until shutdown, the telemetry: STATUSTEXT per transition, HEARTBEAT, interval
+        requests, state values."""
+        phase = self.overrides.next()
+        if self.thrusters is not None:
+            self._esc_frames(phase, tx)
+        else:
+            frame = self._override_frame(phase)
+            if frame is not None:
+                tx.autopilot.append(frame)
         if not self._started or self._stopping:
             self._started = self._started or self.overrides.phase == Overrides.SILENT
             return
@@ -720,6 +746,21 @@ class Core:
                                 ("KP_ENGAGED", float(self.safety.engaged)),
                                 ("KP_ERRORS", float(errors))):
                 tx.autopilot.append(self.codec.named_value_float(ms, name, float(value)))
+
+    def _esc_frames(self, phase: str, tx: Tx) -> None:
+        """output = "can": one esc.RawCommand transfer per tick on `tx.can` — the eight outputs
+        while commanding and armed, zeros otherwise and through the neutral phase of every stop
+        (start-up, disengage, failsafe release, shutdown), nothing after it."""
+        commanding = phase == Overrides.COMMAND and self.armed
+        if not commanding and phase not in (Overrides.COMMAND, Overrides.NEUTRAL):
+            return
+        can, values = self.config.can, self._esc_values
+        for i in range(8):
+            command = esc_command_from_output(float(self.outputs[i])) if commanding else 0
+            values[can.esc_index[i]] = can.esc_direction[i] * command
+        tx.can.extend(encode_esc_raw_command(values, can.node_id, can.priority,
+                                             self._can_transfer_id))
+        self._can_transfer_id = (self._can_transfer_id + 1) % 32
 
     def _override_frame(self, phase: str) -> bytes | None:
         target = self._autopilot
