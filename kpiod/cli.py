@@ -16,9 +16,15 @@ import kpiod
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("kpiod.commands.bench", "measure controller step time, allocation and fit time"),
     "run": ("kpiod.commands.run", "run the daemon (exit 0 clean stop, 2 bad config or model)"),
+    "demo": ("kpiod.commands.demo",
+             "fly the simulated vehicle with the daemon end to end and score it (design §9)"),
     "sim": ("kpiod.commands.sim", "closed-loop simulation of a scenario file, with design §9 metrics"),
     "sitl": ("kpiod.commands.sitl",
              "run the simulated vehicle behind the real protocols (A50 TCP/serial, ArduSub MAVLink/UDP)"),
+    "replay": ("kpiod.commands.replay",
+               "replay a recording through a fresh core (0 identical, 1 differs, 2 bad file)"),
+    "record-info": ("kpiod.commands.record_info", "what a recording holds: channels, rates, gaps, events"),
+    "export": ("kpiod.commands.export", "a recording's summaries as CSV"),
     "fit": ("kpiod.commands.fit", "fit the Koopman model from teleop data, print Table 1, design gains"),
 }
 

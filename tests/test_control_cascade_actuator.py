@@ -114,9 +114,8 @@ def test_speed_limit_applies_to_the_body_frame_vector():
     assert math.hypot(*cascade.velocity_ref[:2]) == pytest.approx(0.5)
 
 
-@pytest.mark.parametrize("mode", ["manual", "stabilize"])
-def test_actuator_forward_model_reproduces_ardusub_mixing_for_every_unit_command(mode):
-    act = RcActuator(mode)
+def test_actuator_forward_model_reproduces_ardusub_mixing_for_every_unit_command():
+    act = RcActuator("manual")
     t200 = T200(16.0)
     out = np.zeros(4)
     for axis in range(4):
@@ -125,12 +124,27 @@ def test_actuator_forward_model_reproduces_ardusub_mixing_for_every_unit_command
             sticks[axis] = sign
             act.force_from_sticks(sticks, out)
             fwd, lat, thr, yaw = sticks
-            motors = ardusub_mix(0, 0, yaw if mode == "manual" else 0.0, thr, fwd, lat)
-            tau = ALLOCATION @ t200.thrust(1500 + 400 * motors)
-            expected = tau[[0, 1, 2, 5]]
-            if mode == "stabilize":
-                expected[3] = sign * act.yaw_torque_max if axis == 3 else 0.0
-            np.testing.assert_allclose(out, expected, atol=1e-9)
+            tau = ALLOCATION @ t200.thrust(1500 + 400 * ardusub_mix(0, 0, yaw, thr, fwd, lat))
+            np.testing.assert_allclose(out, tau[[0, 1, 2, 5]], atol=1e-9)
+
+
+def test_stabilize_forward_model_holds_roll_and_pitch_with_the_verticals():
+    """In STABILIZE the verticals cancel the horizontal group's roll/pitch moments (the Heavy's
+    thrusters sit below the CG), and through the T200 asymmetry that changes the net Z."""
+    act = RcActuator("stabilize")
+    plain = RcActuator("manual")
+    out, ref = np.zeros(4), np.zeros(4)
+    for axis in (0, 1):
+        for sign in (-1.0, 1.0):
+            sticks = np.zeros(4)
+            sticks[axis] = 0.6 * sign
+            act.force_from_sticks(sticks, out)
+            plain.force_from_sticks(sticks, ref)
+            f = np.array(act.thruster_forces)
+            moments = ALLOCATION[3:5] @ f
+            assert np.max(np.abs(moments)) < 0.3, moments
+            np.testing.assert_allclose(out[:2], ref[:2], atol=1e-9)
+            assert abs(out[2]) > 0.5  # the hold effort is not free in heave
 
 
 def test_actuator_flags_saturation_when_the_horizontal_group_is_scaled():

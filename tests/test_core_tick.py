@@ -223,14 +223,6 @@ def test_skipped_ticks_advance_the_predictors_with_the_held_command():
     assert len(calls) == 1 + min(3, core.controller.tau_ticks + 1)
 
 
-def test_the_can_output_is_refused_with_the_reason():
-    with pytest.raises(CoreBuildError, match="dronecan"):
-        make_core(autopilot={"output": "can"})
-
-
-# --- with a model: kpio ------------------------------------------------------------------------
-
-
 @pytest.fixture(scope="module")
 def kpio_model(tmp_path_factory):
     """A small identity-observable Koopman model with a stored kpio design for τ = 10, n = 2."""

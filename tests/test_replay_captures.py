@@ -95,8 +95,10 @@ def test_a_one_line_gain_change_is_reported_at_the_tick_and_channel_it_first_sho
     result = replay(edited)
     assert not result.identical
     first = result.first_difference
-    assert (first.tick, first.channel) == (engage_tick(edited), "tx.autopilot")
-    assert "RC_CHANNELS_OVERRIDE" in first.detail and "chan5_raw" in first.detail
+    # the decoded command changes at the engage tick; the PWM bytes with it or a tick later
+    assert first.tick == engage_tick(edited)
+    assert first.channel in ("command", "tx.autopilot")
+    assert "u_req_x" in first.detail or "chan5_raw" in first.detail
     assert result.ticks == replays["nominal"].ticks  # the replay ran to the end
 
 
@@ -108,8 +110,8 @@ def test_a_config_override_of_one_gain_differs_where_the_edited_header_does():
     override = dataclasses.replace(config, controller=dataclasses.replace(
         config.controller, cascade=dataclasses.replace(gains, kp_pos=(0.4, *gains.kp_pos[1:]))))
     result = replay(path, config_override=override)
-    assert (result.first_difference.tick, result.first_difference.channel) == \
-        (engage_tick(path), "tx.autopilot")
+    assert result.first_difference.tick == engage_tick(path)
+    assert result.first_difference.channel in ("command", "tx.autopilot")
     assert result.metrics is not None and result.metrics["engaged_ticks"] > 0
 
 

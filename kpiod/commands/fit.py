@@ -1,7 +1,8 @@
 """`kpiod fit DATA... -o MODEL` — fit the Koopman model, print Table 1, design the gains, save.
 
 Training data: teleoperation npz files in the column format of `kpiod/sim/teleop.py` (one array
-per column: t, run, x, y, z, yaw, u, v, w, r, valid, cmd_x … cmd_n, stick_*), or `--generate` to
+per column: t, run, x, y, z, yaw, u, v, w, r, valid, cmd_x … cmd_n, stick_*), `.kprec`
+recordings of manual teleoperation (`kpiod/record/training.py`), or `--generate` to
 make the paper-sized set (20 runs × 4,400 samples at 25 Hz, STABILIZE, no delay) with the
 simulator. The last `--holdout` runs are held out for validation. The table compares, per DOF,
 the open-loop RMSE of the Koopman model (re-lifted) on the held-out runs with a linear DMDc fit on
@@ -33,6 +34,8 @@ def add_arguments(p) -> None:
     p.add_argument("--generate", action="store_true", help="generate the training data with the simulator")
     p.add_argument("--seed", type=int, default=7, help="teleop generator seed (with --generate)")
     p.add_argument("--holdout", type=int, default=3, help="runs held out for validation")
+    p.add_argument("--split-s", type=float, default=None,
+                   help="cut .kprec recordings into runs of this length (s)")
     p.add_argument("--n-rbf", type=int, default=16)
     p.add_argument("--ridge", type=float, default=1e-4)
     p.add_argument("--width-scale", type=float, default=1.0)
@@ -53,7 +56,11 @@ def run(args) -> int:
         data = teleop.generate(teleop.TeleopConfig(seed=args.seed))
         runs = teleop.to_runs(data)
     elif args.data:
-        runs = [r for path in args.data for r in teleop.to_runs(teleop.load(path))]
+        from kpiod.record.training import runs_from_recording
+
+        runs = [r for path in args.data
+                for r in (runs_from_recording(path, split_s=args.split_s) if path.endswith(".kprec")
+                          else teleop.to_runs(teleop.load(path)))]
     else:
         print("kpiod fit: give DATA files or --generate", file=sys.stderr)
         return 2

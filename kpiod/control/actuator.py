@@ -79,7 +79,11 @@ class RcActuator:
         self._thrust_rev = self._thrust_branch([-o for o in outputs])
         th = ALLOCATION[np.ix_((0, 1, 5), range(4))]  # X, Y, N rows of the horizontal thrusters
         self._h_pinv = [[float(v) for v in row] for row in np.linalg.pinv(th)]
+        self._alloc_k = [float(v) for v in ALLOCATION[3]]
+        self._alloc_m = [float(v) for v in ALLOCATION[4]]
         self._sticks = np.zeros(4)
+        self._trial = np.zeros(4)
+        self._force = np.zeros(4)
         self._motor = [0.0] * 8
 
     # --- forward model ---------------------------------------------------------------------
@@ -104,8 +108,10 @@ class RcActuator:
         """Generalised force (X, Y, Z N; N N·m) the vehicle gets for sticks (surge, sway, heave, yaw).
 
         ArduSub's mixer: the yaw/forward/lateral group is divided by max(1, max|group|) (in
-        STABILIZE the yaw stick stands in for the rate loop's output in that group), the
-        roll/pitch/throttle group is throttle only (the attitude loop's small outputs are ignored).
+        STABILIZE the yaw stick stands in for the rate loop's output in that group). In STABILIZE
+        the attitude hold is modelled at steady state (`_hold_outputs`): the verticals cancel the
+        roll and pitch moments of the horizontal group, which sits 8.5 cm below the CG, and
+        through the T200's asymmetric branches that effort changes the net heave force.
         """
         fwd, lat, thr, yaw = (float(sticks[0]), float(sticks[1]), float(sticks[2]),
                               float(sticks[3]))
@@ -116,17 +122,50 @@ class RcActuator:
             g = abs(yaw * f[i][2] + fwd * f[i][4] + lat * f[i][5])
             yfl_max = g if g > yfl_max else yfl_max
         yaw_mix = yaw if manual else 0.0
-        rpt_max = max(1.0, abs(thr))
         motor = self._motor
-        for i in range(8):
+        for i in range(4):
             yfl = (yaw_mix * f[i][2] + fwd * f[i][4] + lat * f[i][5]) / yfl_max
-            motor[i] = self._thruster_force(yfl + thr * f[i][3] / rpt_max)
+            motor[i] = self._thruster_force(yfl)
+        roll, pitch = (0.0, 0.0) if manual else self._hold_outputs(motor, thr)
+        rpt = [roll * f[i][0] + pitch * f[i][1] + thr * f[i][3] for i in range(4, 8)]
+        rpt_max = max(1.0, max(abs(v) for v in rpt))
+        for i in range(4, 8):
+            motor[i] = self._thruster_force(rpt[i - 4] / rpt_max)
         for k in range(3 if not manual else 4):
             row = self._alloc[k]
             out[k] = sum(row[i] * motor[i] for i in range(8))
         if not manual:
             out[YAW] = self.yaw_torque_max * self.yaw_demand(yaw) / yfl_max
         return out
+
+    @property
+    def thruster_forces(self) -> list[float]:
+        """The eight thruster forces (N) of the last `force_from_sticks` call."""
+        return self._motor
+
+    def _hold_outputs(self, horizontal_forces: list[float], thr: float) -> tuple[float, float]:
+        """Roll and pitch outputs of the vertical group that cancel the horizontal group's roll
+        and pitch moments (N·m), each found by bisection on its own pattern (roll +,−,+,−; pitch
+        −,−,+,+) around the throttle output: ArduSub's attitude loop at steady state."""
+        k_h = sum(self._alloc_k[i] * horizontal_forces[i] for i in range(4))
+        m_h = sum(self._alloc_m[i] * horizontal_forces[i] for i in range(4))
+        o = -thr  # vertical motors' throttle factor is −1
+        f = self._factors
+        outputs = []
+        for target, column, row in ((-k_h, 0, self._alloc_k), (-m_h, 1, self._alloc_m)):
+            if abs(target) < 1e-9:  # nothing to hold: stay in the middle of the deadband
+                outputs.append(0.0)
+                continue
+            lo, hi = -1.0, 1.0
+            for _ in range(10):
+                mid = 0.5 * (lo + hi)
+                moment = sum(row[i] * self._thruster_force(o + mid * f[i][column]) for i in range(4, 8))
+                if moment < target:
+                    lo = mid
+                else:
+                    hi = mid
+            outputs.append(0.5 * (lo + hi))
+        return outputs[0], outputs[1]
 
     # --- inverse ---------------------------------------------------------------------------
     @staticmethod
@@ -201,7 +240,33 @@ class RcActuator:
                 sticks_out[a] /= g
                 saturated[a] = saturated[a] or sticks_out[a] != 0.0
         self.force_from_sticks(sticks_out, u_applied)
+        if self.mode == "stabilize" and not saturated[HEAVE]:
+            self._correct_heave(z, sticks_out, u_applied, saturated)
         return sticks_out
+
+    def _correct_heave(self, z: float, sticks, u_applied, saturated) -> None:
+        """Secant steps on the heave stick so that the full forward model (attitude hold
+        included) gives the requested Z; keeps the best stick found."""
+        s0, z0 = float(sticks[HEAVE]), float(u_applied[HEAVE])
+        best_s, best_err = s0, abs(z0 - z)
+        if best_err < 0.05:
+            return
+        trial, force = self._trial, self._force
+        trial[:] = sticks
+        s1 = min(max(s0 + (0.02 if z < z0 else -0.02), -1.0), 1.0)  # heave +stick = up (Z < 0)
+        for _ in range(2):
+            trial[HEAVE] = s1
+            self.force_from_sticks(trial, force)
+            z1 = float(force[HEAVE])
+            if abs(z1 - z) < best_err:
+                best_s, best_err = s1, abs(z1 - z)
+            if z1 == z0 or best_err < 0.05:
+                break
+            s0, z0, s1 = s1, z1, min(max(s1 + (z - z1) * (s1 - s0) / (z1 - z0), -1.0), 1.0)
+        if best_s != float(sticks[HEAVE]):
+            sticks[HEAVE] = best_s
+            saturated[HEAVE] = abs(best_s) >= 1.0
+            self.force_from_sticks(sticks, u_applied)
 
 
 def pwm_from_stick(s: float) -> int:

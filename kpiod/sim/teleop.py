@@ -60,7 +60,9 @@ class TeleopConfig:
     start_depth_m: float = 5.0
     hold_s: tuple[float, float] = (1.0, 6.0)
     zero_hold_prob: float = 0.25
-    max_stick: tuple[float, float, float, float] = (0.95, 0.95, 0.8, 0.4)  # surge, sway, heave, yaw
+    # surge, sway, heave, yaw: the controller's envelope (0.5 m/s needs ~0.45 surge stick) without
+    # saturating ArduSub's horizontal group, whose scaling makes the yaw response history-dependent
+    max_stick: tuple[float, float, float, float] = (0.6, 0.6, 0.8, 0.4)
     depth_gain_per_m: float = 0.3
     sim: SimConfig = field(default_factory=lambda: SimConfig(delay_s=0.0, mode="stabilize"))
 
