@@ -199,12 +199,13 @@ class ControllerConfig:
     """Which controller, with which model and delay."""
 
     kind: Literal["kpio", "kpo", "pid", "kpio-exact"] = _key(
-        "kpio", "kpio: the paper's PI observer-predictor chain; kpo: without the integral "
-        "state; pid: the cascade on the measurement; kpio-exact: PI observer + exact rollout.")
+        "kpio-exact", "kpio-exact: PI observer + exact rollout (the default: best measured, "
+        "docs/results.md); kpio: the paper's PI observer-predictor chain; kpo: without the "
+        "integral state; pid: the cascade on the measurement.")
     assumed_delay_s: float = _key(2.0, "Input delay τ the predictors see ahead (whole ticks).",
                                   "s", 0, 10)
-    n_predictors: int = _key(0, "Predictors in the chain (τ/n whole); 0 = the stored design "
-                             "with the fastest link.", "", 0, 250)
+    n_predictors: int = _key(0, "Predictors in the chain (τ/n whole); 0 = automatic: the "
+                             "stored design whose link is closest to 5 ticks.", "", 0, 250)
     model_file: str = _key("", "Model file (.npz); empty = the packaged "
                            "kpiod/data/default_model.npz.")
     allow_sim_model: bool = _key(False, "Accept a model fitted on simulated data "

@@ -64,6 +64,10 @@ class Estimator:
         self.valid = np.zeros(8, dtype=bool)
         self.age = np.zeros(8, dtype=np.int64)
         """Ticks since each component's sensor last delivered (NEVER before the first)."""
+        self.innovation_mask = np.zeros(8, dtype=bool)
+        """Components an observer may correct with this tick (design §3): valid, and for the DVL
+        velocities (2–15 Hz, slower than the loop) only on the tick a fresh report arrived —
+        a held report is old data, and correcting with it every tick injects its lag."""
         self.roll = self.pitch = 0.0
         self._att = [0.0] * 6  # roll, pitch, yaw, p, q, r
         self._nu = [0.0, 0.0, 0.0]
@@ -174,6 +178,10 @@ class Estimator:
                              (R, att, self.attitude_watch)):
             valid[i] = ok
             age[i] = min(watch.age(tick), NEVER)
+        mask = self.innovation_mask
+        mask[:] = valid
+        for i in (U, V, W):
+            mask[i] = valid[i] and age[i] == 0
 
     @property
     def all_valid(self) -> bool:

@@ -48,8 +48,8 @@ class DiagonalGains:
     cross-couplings through the lifted model amplify the heave and yaw model errors.
     """
 
-    k_pose: float = 0.5
-    k_velocity: float = 0.5
+    k_pose: float = 0.7
+    k_velocity: float = 0.7
     l_pose: float = 0.01
     l_velocity: float = 0.01
 

@@ -84,6 +84,7 @@ class SimMeasurement:
         self._origin = (float(start[0]), float(start[1]))
         self.y = np.zeros(8)
         self.valid = np.zeros(8, dtype=bool)
+        self.mask = np.zeros(8, dtype=bool)
 
     def feed(self, tick: int, events: list) -> None:
         """The samples the vehicle emitted just before tick `tick`, in emission order."""
@@ -104,13 +105,15 @@ class SimMeasurement:
                     math.radians(e.yaw), e.status, e.status == 0))
 
     def update(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
-        """y (8,) in the mission frame and its validity (8,), for tick `tick`."""
+        """y (8,) in the mission frame and its validity (8,), for tick `tick`; `mask` then holds
+        the components an observer may correct with (`Estimator.innovation_mask`)."""
         est = self.estimator
         est.update(tick)
         self.y[:] = est.y
         self.y[0] += self._origin[0]
         self.y[1] += self._origin[1]
         self.valid[:] = est.valid
+        self.mask[:] = est.innovation_mask
         return self.y, self.valid
 
 
@@ -250,7 +253,7 @@ def run_task(scenario: Scenario, index: int, model_file=None,
                 break
             ref = setpoint.step(k, y, valid, events) if engaged else task.start
             if reset_at is not None:
-                u_req = controller.step(y, valid, ref, engaged)
+                u_req = controller.step(y, measurement.mask, ref, engaged)
                 actuator.apply(u_req, sticks, applied, saturated)
                 controller.commit(applied, saturated)
             else:
