@@ -77,11 +77,21 @@ class ChainPredictor:
         self._innov3 = self._innov[:, :, None]
         self._corr3 = np.zeros((n, self.n_e, 1))
         self._corr = self._corr3[:, :, 0]
-        self._cos = np.zeros(n)
-        self._sin = np.zeros(n)
-        self._t1 = np.zeros(n)
-        self._t2 = np.zeros(n)
-        self._t3 = np.zeros(n)
+        # complex views of the horizontal (x, y) pairs, made once (no per-tick allocation)
+        self._rot = np.zeros((n, 1), dtype=np.complex128)  # e^{iψ} of each link's yaw
+        self._rot_conj = np.zeros((n, 1), dtype=np.complex128)
+        self._rot_re, self._rot_im = self._rot.real[:, 0], self._rot.imag[:, 0]
+        self._xy_rate = np.zeros((n, 1), dtype=np.complex128)
+        self._wr_step = np.zeros((n, 2))
+        self._innov_xy = self._innov[:, 0:2].view(np.complex128)
+        self._innov_yaw = self._innov[:, 3]
+        self._corr_xy = self._corr[:, 0:2].view(np.complex128)
+        self._corr_dxy = self._corr[:, self.N:self.N + 2].view(np.complex128) if integral else None
+        self._eta_xy = self.eta[:, 0:2].view(np.complex128)
+        self._eta_zpsi = self.eta[:, 2:4]
+        self._eta_yaw = self.eta[:, 3]
+        self._psi_uv = self.psi[:, 0:2].view(np.complex128)
+        self._psi_wr = self.psi[:, 2:4]
         self._u = np.zeros((n, 4))
         self._psi_next = np.zeros((n, nv))
         self._bu = np.zeros((n, nv))
@@ -111,35 +121,32 @@ class ChainPredictor:
     def advance(self, u_applied) -> None:
         self.commands.push(u_applied)
         self.commands.gather(self._lags, out=self._u)
-        innov, c, s, t1, t2 = self._innov, self._cos, self._sin, self._t1, self._t2
+        innov, rot = self._innov, self._rot
         past = self.history.ago(self.h)  # C_e wᵢ[k−h]
         np.subtract(past[0], self._y, out=innov[0])
         np.subtract(past[1:], self.y_links[:-1], out=innov[1:])
-        wrap_array(innov[:, 3], out=innov[:, 3])
+        wrap_array(self._innov_yaw, out=self._innov_yaw)
         np.multiply(innov[0], self._mask, out=innov[0])
-        np.cos(self.eta[:, 3], out=c)
-        np.sin(self.eta[:, 3], out=s)
-        self._rotate(innov, 0, 1, c, s, inverse=True)  # world → link heading frame: R(ψ)ᵀ
+        # horizontal pairs as complex numbers x + iy: a rotation by ψ is a product with e^{iψ}
+        np.cos(self._eta_yaw, out=self._rot_re)
+        np.sin(self._eta_yaw, out=self._rot_im)
+        np.conjugate(rot, out=self._rot_conj)
+        np.multiply(self._innov_xy, self._rot_conj, out=self._innov_xy)  # R(ψ)ᵀ: world → link
         np.matmul(self.K, self._innov3, out=self._corr3)  # K₀ · innovation, every link at once
-        corr = self._corr
-        self._rotate(corr, 0, 1, c, s, inverse=False)  # back to world: T(ψ)
+        np.multiply(self._corr_xy, rot, out=self._corr_xy)  # T(ψ): back to world
         if self.integral:
-            self._rotate(corr, self.N, self.N + 1, c, s, inverse=False)
+            np.multiply(self._corr_dxy, rot, out=self._corr_dxy)
         # model step: η += Δt·J(ψ)·ν (+ d_η);  ψᵛ ← A_v ψᵛ + B_v u + c_v (+ d_ν)
-        u, v, t3 = self.psi[:, 0], self.psi[:, 1], self._t3
-        np.multiply(c, u, out=t1)
-        np.multiply(s, v, out=t2)
-        np.subtract(t1, t2, out=t1)  # world x rate: cψ·u − sψ·v
-        np.multiply(s, u, out=t2)
-        np.multiply(c, v, out=t3)
-        np.add(t2, t3, out=t2)  # world y rate: sψ·u + cψ·v
-        for col, rate in ((0, t1), (1, t2), (2, self.psi[:, 2]), (3, self.psi[:, 3])):
-            np.multiply(rate, self.dt, out=t3)
-            self.eta[:, col] += t3
+        np.multiply(self._psi_uv, rot, out=self._xy_rate)
+        np.multiply(self._xy_rate, self.dt, out=self._xy_rate)
+        self._eta_xy += self._xy_rate
+        np.multiply(self._psi_wr, self.dt, out=self._wr_step)
+        self._eta_zpsi += self._wr_step
         np.matmul(self.psi, self._A_vT, out=self._psi_next)
         np.matmul(self._u, self._B_vT, out=self._bu)
         self._psi_next += self._bu
         self._psi_next += self._c_v
+        corr = self._corr
         if self.integral:
             self.eta += self.d[:, 0:4]
             self._psi_next[:, 0:4] += self.d[:, 4:8]
@@ -157,21 +164,3 @@ class ChainPredictor:
     def _refresh_outputs(self) -> None:
         self.y_links[:, 0:4] = self.eta
         self.y_links[:, 4:8] = self.psi[:, 0:4]
-
-    def _rotate(self, a: np.ndarray, ix: int, iy: int, c, s, inverse: bool) -> None:
-        """Rotate columns (ix, iy) of `a` row-wise by each link's yaw (inverse: by −yaw)."""
-        t1, t2 = self._t1, self._t2
-        x, y = a[:, ix], a[:, iy]
-        np.multiply(c, x, out=t1)
-        np.multiply(s, y, out=t2)
-        if inverse:
-            np.add(t1, t2, out=t1)  # x' = c x + s y
-            np.multiply(c, y, out=t2)
-            np.multiply(s, x, out=y)
-            np.subtract(t2, y, out=y)  # y' = −s x + c y
-        else:
-            np.subtract(t1, t2, out=t1)  # x' = c x − s y
-            np.multiply(s, x, out=t2)
-            np.multiply(c, y, out=y)
-            np.add(t2, y, out=y)  # y' = s x + c y
-        np.copyto(x, t1)
