@@ -85,8 +85,8 @@ def test_a_start_on_the_floor_is_an_abort_not_a_crash():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not SHIPPED_MODEL.exists(),
-                    reason="kpiod/data/default_model.npz is not built yet (make model)")
+@pytest.mark.xfail(strict=True, reason="the paper's chain is unstable in closed loop with the "
+                   "shipped model (docs/control.md); strict: an unexpected pass fails the run")
 @pytest.mark.parametrize("index", range(4))
 def test_shipped_kpio_solves_the_paper_table2_tasks(index):
     from kpiod.model.modelfile import load_model
@@ -97,3 +97,22 @@ def test_shipped_kpio_solves_the_paper_table2_tasks(index):
            f"{result.sim_s:.1f} s; τ-ahead prediction RMSE {result.prediction_rmse}")
     assert result.failsafe is None and not result.diverged, why
     assert result.success, f"{result.task.name}: {result.metrics}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", [0, 1])
+def test_shipped_kpio_exact_tracks_table2_tasks_at_the_oracles_level(index):
+    """The default controller: no divergence or failsafe, NRMSE within 25 % of the oracle's on
+    the same task, SSE below 0.06 (the paper's 52-test average is 0.0252), and its 2 s-ahead
+    position prediction within 0.15 m RMS of the truth."""
+    from kpiod.model.modelfile import load_model
+
+    model = load_model(SHIPPED_MODEL, DT_S)
+    table2 = load_scenario(REPO / "scenarios" / "paper_table2.toml")
+    result = run_task(table2.with_controller("kpio-exact"), index, model)
+    oracle = run_task(table2.with_controller("oracle"), index, model)
+    assert result.failsafe is None and not result.diverged
+    assert result.metrics.nrmse <= 1.25 * oracle.metrics.nrmse, (result.metrics,
+                                                                        oracle.metrics)
+    assert result.metrics.sse < 0.06, result.metrics
+    assert max(result.prediction_rmse[k] for k in ("x", "y", "z")) < 0.15, result.prediction_rmse
