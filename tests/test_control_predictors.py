@@ -65,6 +65,29 @@ CHAINS = [(1, 14000, 12000, (1.0, 1.0)), (5, 3000, 2000, (1.0, 1.0)),
           (10, 3000, 1500, (1.0, 1.0)), (50, 6000, 5000, (0.2, 0.1))]
 
 
+@pytest.mark.parametrize("n", [5, 10, 50])
+def test_propagated_chain_converges_to_the_true_future_state(n):
+    """Each propagated link is an undelayed observer (the h = 0 check). (n = 1 rolls 50 steps:
+    d is then nearly invisible to the innovation, radius 0.9999, and the check refuses it.)"""
+    model = linear_model()
+    gains, meta = design_link(model, "kpio", TAU // n, relift=False, propagated=True)
+    assert meta["radius"] < 1.0
+    X, U = delayed_plant(model, 2500)
+    predictor = ChainPredictor(model, gains["K_full"], TAU, n, innovation="propagated")
+    err = prediction_errors(predictor, X, U)
+    assert err[0] > 0.5
+    assert np.max(err[1500:]) < 1e-6, f"n={n}: error {np.max(err[1500:]):.3g}"
+
+
+def test_propagated_chain_removes_a_constant_disturbance():
+    model = linear_model()
+    v = np.array([2e-4, -1e-4, 1e-4, 0.0, 2e-3, -1e-3, 1e-3, 1e-3])
+    X, U = delayed_plant(model, 5000, seed=1, disturbance=v)
+    gains, _ = design_link(model, "kpio", 5, relift=False, propagated=True)
+    predictor = ChainPredictor(model, gains["K_full"], TAU, 10, innovation="propagated")
+    assert np.max(prediction_errors(predictor, X, U)[-500:]) < 1e-6
+
+
 @pytest.mark.parametrize(("n", "T", "settle", "cap"), CHAINS)
 def test_kpio_chain_converges_to_the_true_future_state(n, T, settle, cap):
     model = linear_model()

@@ -85,8 +85,8 @@ def test_a_start_on_the_floor_is_an_abort_not_a_crash():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the paper's chain is unstable in closed loop with the "
-                   "shipped model (docs/control.md); strict: an unexpected pass fails the run")
+@pytest.mark.xfail(strict=True, reason="no predictor holds the 0.1 m success band on every "
+                   "Table-2 task yet (docs/results.md); strict: an unexpected pass fails the run")
 @pytest.mark.parametrize("index", range(4))
 def test_shipped_kpio_solves_the_paper_table2_tasks(index):
     from kpiod.model.modelfile import load_model
@@ -99,18 +99,24 @@ def test_shipped_kpio_solves_the_paper_table2_tasks(index):
     assert result.success, f"{result.task.name}: {result.metrics}"
 
 
+_ORACLE = {}
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize("controller", ["kpio-exact", "kpio"])
 @pytest.mark.parametrize("index", [0, 1])
-def test_shipped_kpio_exact_tracks_table2_tasks_at_the_oracles_level(index):
-    """The default controller: no divergence or failsafe, NRMSE within 25 % of the oracle's on
-    the same task, SSE below 0.06 (the paper's 52-test average is 0.0252), and its 2 s-ahead
-    position prediction within 0.15 m RMS of the truth."""
+def test_shipped_predictors_track_table2_tasks_at_the_oracles_level(controller, index):
+    """kpio-exact (the default) and kpio (propagated innovation): no divergence or failsafe,
+    NRMSE within 25 % of the oracle's on the same task, SSE below 0.06 (the paper's 52-test
+    average is 0.0252), and the 2 s-ahead position prediction within 0.15 m RMS of the truth."""
     from kpiod.model.modelfile import load_model
 
     model = load_model(SHIPPED_MODEL, DT_S)
     table2 = load_scenario(REPO / "scenarios" / "paper_table2.toml")
-    result = run_task(table2.with_controller("kpio-exact"), index, model)
-    oracle = run_task(table2.with_controller("oracle"), index, model)
+    result = run_task(table2.with_controller(controller), index, model)
+    if index not in _ORACLE:
+        _ORACLE[index] = run_task(table2.with_controller("oracle"), index, model)
+    oracle = _ORACLE[index]
     assert result.failsafe is None and not result.diverged
     assert result.metrics.nrmse <= 1.25 * oracle.metrics.nrmse, (result.metrics,
                                                                         oracle.metrics)

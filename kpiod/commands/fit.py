@@ -8,10 +8,11 @@ simulator. The last `--holdout` runs are held out for validation. The table comp
 the open-loop RMSE of the Koopman model (re-lifted) on the held-out runs with a linear DMDc fit on
 the same data and the Fossen model linearised at the data's RMS speed.
 
-Gains: for every controller that needs them and every link length h in DESIGN_H, the link is
-designed on the model the predictor runs (re-lifted, reduced) and stored in the model file with
-its radius and time constant (`kpiod/control/design.py`): DARE + α search for the chains, the
-diagonal structured gain for kpio-exact (it beat the DARE gain in closed loop, docs/control.md).
+Gains, designed on the model the predictor runs (re-lifted, reduced) and stored in the model
+file with their radius and time constant (`kpiod/control/design.py`): the diagonal structured
+gain for kpio-exact and for the propagated-innovation chains (kpio/kpo, the default form; it
+beat the DARE gain in closed loop, docs/control.md), and DARE + α search for the delayed chains
+at every link length h in DESIGN_H.
 Same data and seed → same file bytes.
 """
 
@@ -25,6 +26,9 @@ from kpiod import DT_S
 HYDRO = ("|u|u", "|v|v", "|w|w", "|r|r", "uv", "ur", "vr")
 DESIGN_H = (1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 13)
 """Link lengths designed (ticks): every τ from 35 to 65 ticks has a divisor among them."""
+PROPAGATED_H = (1, 2, 3, 4, 5)
+"""Reference lengths designed for the propagated chains: longer ones exceed the 10 s link time
+constant with the diagonal gain, and every τ from 35 to 65 ticks is divisible by 1 or 5."""
 DOF = ("u", "v", "w", "r")
 
 
@@ -82,15 +86,17 @@ def run(args) -> int:
     model.metadata["training_source"] = "sim" if args.generate else "data"
     arrays, designs = {}, {}
     if not args.no_design:
-        for name, hs in (("kpio-exact", (0,)), ("kpo", DESIGN_H), ("kpio", DESIGN_H)):
-            for h in hs:
-                print(f"designing {name} h = {h} …", file=sys.stderr)
-                structure = "diagonal" if name == "kpio-exact" else "dare"
-                gains, meta = design_link(model, name, h, relift=True, structure=structure)
-                key = f"{name}/h{h}"
-                arrays[key + "/K"] = gains["K"]
-                arrays[key + "/K_full"] = gains["K_full"]
-                designs[key] = meta
+        plan = [("kpio-exact", 0, "kpio-exact/h0", "diagonal", False)]
+        plan += [(name, h, f"{name}/propagated/h{h}", "diagonal", True)
+                 for name in ("kpo", "kpio") for h in PROPAGATED_H]
+        plan += [(name, h, f"{name}/h{h}", "dare", False) for name in ("kpo", "kpio") for h in DESIGN_H]
+        for name, h, key, structure, propagated in plan:
+            print(f"designing {key} …", file=sys.stderr)
+            gains, meta = design_link(model, name, h, relift=True, structure=structure,
+                                      propagated=propagated)
+            arrays[key + "/K"] = gains["K"]
+            arrays[key + "/K_full"] = gains["K_full"]
+            designs[key] = meta
     save_model(args.output, model, extra_arrays=arrays, extra_meta={"designs": designs})
     if args.json:
         out = {"table1": table, "fit": report.as_dict()["fit"], "designs": designs}

@@ -12,11 +12,21 @@ yaw-equivariant, K(ψ) = T(ψ) K₀ R(ψ)ᵀ: the horizontal innovation componen
 the link's heading frame, and the horizontal rows of the correction back out of it, so one
 stability check covers every heading. Every yaw difference is wrapped; yaw itself is not.
 
+Two innovation forms (`innovation`):
+
+- "delayed" — eq. 20 as written: link i compares its own output of h ticks ago with link i−1's
+  current one. Each link's error obeys e[k+1] = A_e e[k] − K C_e e[k−h] (the companion check);
+- "propagated" (notes/koopman.md §5, option 3): link i compares its current output with link
+  i−1's current state (the measurement for link 1) rolled h steps through the model over the
+  commands that act in between. Its error obeys e_i[k+1] = (A_e − K C_e) e_i[k] + K C_e A_e^h
+  e_{i−1}[k]: each link is an undelayed observer (the h = 0 check), at the price of h batched
+  model steps per tick.
+
 Optional re-lifting: after each step ψᵛ ← ψᵛ(ν) (the stability check is then made on the
 re-lifted, reduced model, `control/extended.py`).
 
-All links advance together: one batched matmul per term, all arrays preallocated; `advance`
-allocates no numpy memory.
+All links advance together (`control/batch.py`): one batched matmul per term, all arrays
+preallocated; `advance` allocates no numpy memory.
 """
 
 from __future__ import annotations
@@ -24,9 +34,11 @@ from __future__ import annotations
 import numpy as np
 
 from kpiod.control.angles import wrap_array
+from kpiod.control.batch import LiftedBatch
 from kpiod.control.ring import RingBuffer
 
 Q = 8
+INNOVATIONS = ("delayed", "propagated")
 
 
 class ChainPredictor:
@@ -38,9 +50,12 @@ class ChainPredictor:
     """
 
     def __init__(self, model, gain: np.ndarray, tau_ticks: int, n: int, *,
-                 integral: bool = True, relift: bool = False):
+                 integral: bool = True, relift: bool = False, innovation: str = "delayed"):
         if tau_ticks < 0 or n < 1 or (tau_ticks % n) != 0:
             raise ValueError(f"the chain needs τ/n whole: τ = {tau_ticks} ticks, n = {n}")
+        if innovation not in INNOVATIONS:
+            raise ValueError(f"innovation must be one of {INNOVATIONS}, got {innovation!r}")
+        self.innovation = innovation
         self.model = model
         self.tau = tau_ticks
         self.n = n
@@ -58,18 +73,23 @@ class ChainPredictor:
             raise ValueError(f"chain gain must be ({n}, {self.n_e}, {Q}) or ({self.n_e}, {Q}), "
                              f"got {gain.shape}")
         self.K = np.ascontiguousarray(gain)
-        self._A_vT = np.ascontiguousarray(model.A_v.T)
-        self._B_vT = np.ascontiguousarray(model.B_v.T)
-        self._c_v = np.asarray(model.c_v, dtype=float).copy()
         self.dt = float(model.dt_s)
         # states, one row per link
-        self.eta = np.zeros((n, 4))
-        self.psi = np.zeros((n, nv))
+        self.links = LiftedBatch(model, n, relift)
+        self.eta, self.psi = self.links.eta, self.links.psi
         self.d = np.zeros((n, Q))
         self.y_links = np.zeros((n, Q))  # C_e wᵢ[k] = [η, ν] of each link
         self.history = RingBuffer(self.h + 1, (n, Q))  # C_e wᵢ over ticks k−h … k
-        self.commands = RingBuffer(self.tau - self.h + 1, (4,))
+        propagated = innovation == "propagated"
+        self.commands = RingBuffer(self.tau + 1 if propagated else self.tau - self.h + 1, (4,))
         self._lags = np.array([(n - 1 - i) * self.h for i in range(n)], dtype=np.intp)
+        # propagated references: row i is link i−1's state (row 0 the measurement), rolled h
+        # steps; step j of row i uses u[k − (n−i)h + j] (lag (n−i)h − j from the newest u[k])
+        self.references = LiftedBatch(model, n, relift) if propagated else None
+        self._ref_lags = [np.array([(n - i) * self.h - j for i in range(n)], dtype=np.intp)
+                          for j in range(self.h)] if propagated else []
+        self._ref_y = np.zeros((n, Q))
+        self._ref_u = np.zeros((n, 4))
         # scratch
         self._y = np.zeros(Q)
         self._mask = np.ones(Q)
@@ -77,25 +97,14 @@ class ChainPredictor:
         self._innov3 = self._innov[:, :, None]
         self._corr3 = np.zeros((n, self.n_e, 1))
         self._corr = self._corr3[:, :, 0]
-        # complex views of the horizontal (x, y) pairs, made once (no per-tick allocation)
-        self._rot = np.zeros((n, 1), dtype=np.complex128)  # e^{iψ} of each link's yaw
         self._rot_conj = np.zeros((n, 1), dtype=np.complex128)
-        self._rot_re, self._rot_im = self._rot.real[:, 0], self._rot.imag[:, 0]
-        self._xy_rate = np.zeros((n, 1), dtype=np.complex128)
-        self._wr_step = np.zeros((n, 2))
         self._innov_xy = self._innov[:, 0:2].view(np.complex128)
         self._innov_yaw = self._innov[:, 3]
         self._corr_xy = self._corr[:, 0:2].view(np.complex128)
         self._corr_dxy = self._corr[:, self.N:self.N + 2].view(np.complex128) if integral else None
-        self._eta_xy = self.eta[:, 0:2].view(np.complex128)
-        self._eta_zpsi = self.eta[:, 2:4]
-        self._eta_yaw = self.eta[:, 3]
-        self._psi_uv = self.psi[:, 0:2].view(np.complex128)
-        self._psi_wr = self.psi[:, 2:4]
+        self._corr_z = self._corr[:, 0:self.N]
+        self._corr_d = self._corr[:, self.N:]
         self._u = np.zeros((n, 4))
-        self._psi_next = np.zeros((n, nv))
-        self._bu = np.zeros((n, nv))
-        self._nu = np.zeros((n, 4))
         self._lift1 = np.zeros(nv)
         self.prediction = self.y_links[n - 1]
         """ŷ[k+τ] = C_c z_n[k] (a view, updated in place)."""
@@ -121,46 +130,46 @@ class ChainPredictor:
     def advance(self, u_applied) -> None:
         self.commands.push(u_applied)
         self.commands.gather(self._lags, out=self._u)
-        innov, rot = self._innov, self._rot
-        past = self.history.ago(self.h)  # C_e wᵢ[k−h]
-        np.subtract(past[0], self._y, out=innov[0])
-        np.subtract(past[1:], self.y_links[:-1], out=innov[1:])
+        innov = self._innov
+        if self.innovation == "delayed":
+            past = self.history.ago(self.h)  # C_e wᵢ[k−h]
+            np.subtract(past[0], self._y, out=innov[0])
+            np.subtract(past[1:], self.y_links[:-1], out=innov[1:])
+        else:
+            self._propagate_references()
+            np.subtract(self.y_links, self._ref_y, out=innov)
         wrap_array(self._innov_yaw, out=self._innov_yaw)
         np.multiply(innov[0], self._mask, out=innov[0])
-        # horizontal pairs as complex numbers x + iy: a rotation by ψ is a product with e^{iψ}
-        np.cos(self._eta_yaw, out=self._rot_re)
-        np.sin(self._eta_yaw, out=self._rot_im)
+        rot = self.links.heading()  # horizontal pairs as x + iy: rotating by ψ is a product
         np.conjugate(rot, out=self._rot_conj)
         np.multiply(self._innov_xy, self._rot_conj, out=self._innov_xy)  # R(ψ)ᵀ: world → link
         np.matmul(self.K, self._innov3, out=self._corr3)  # K₀ · innovation, every link at once
         np.multiply(self._corr_xy, rot, out=self._corr_xy)  # T(ψ): back to world
         if self.integral:
             np.multiply(self._corr_dxy, rot, out=self._corr_dxy)
-        # model step: η += Δt·J(ψ)·ν (+ d_η);  ψᵛ ← A_v ψᵛ + B_v u + c_v (+ d_ν)
-        np.multiply(self._psi_uv, rot, out=self._xy_rate)
-        np.multiply(self._xy_rate, self.dt, out=self._xy_rate)
-        self._eta_xy += self._xy_rate
-        np.multiply(self._psi_wr, self.dt, out=self._wr_step)
-        self._eta_zpsi += self._wr_step
-        np.matmul(self.psi, self._A_vT, out=self._psi_next)
-        np.matmul(self._u, self._B_vT, out=self._bu)
-        self._psi_next += self._bu
-        self._psi_next += self._c_v
-        corr = self._corr
-        if self.integral:
-            self.eta += self.d[:, 0:4]
-            self._psi_next[:, 0:4] += self.d[:, 4:8]
-            self.d -= corr[:, self.N:]
-        np.copyto(self.psi, self._psi_next)
-        self.eta -= corr[:, 0:4]
-        self.psi -= corr[:, 4:self.N]
-        if self.relift:
-            np.copyto(self._nu, self.psi[:, 0:4])
-            self.model.observables.lift_batch(self._nu, out=self.psi)
+            self.links.step(self._u, self.d, self._corr_z)
+            self.d -= self._corr_d
+        else:
+            self.links.step(self._u, None, self._corr_z)
         self._refresh_outputs()
         self.history.push(self.y_links)
 
+    def _propagate_references(self) -> None:
+        """Each link's reference: link i−1's current state (the measurement for link 1) rolled
+        h model steps over the commands acting in between, with link i's own d."""
+        ref = self.references
+        ref.eta[0] = self._y[0:4]
+        self.model.observables.lift(self._y[4:8], out=self._lift1)
+        ref.psi[0] = self._lift1
+        ref.eta[1:] = self.eta[:-1]
+        ref.psi[1:] = self.psi[:-1]
+        d = self.d if self.integral else None
+        for lags in self._ref_lags:
+            self.commands.gather(lags, out=self._ref_u)
+            ref.heading()
+            ref.step(self._ref_u, d)
+        ref.outputs(self._ref_y)
+
     # --- helpers ------------------------------------------------------------------------------
     def _refresh_outputs(self) -> None:
-        self.y_links[:, 0:4] = self.eta
-        self.y_links[:, 4:8] = self.psi[:, 0:4]
+        self.links.outputs(self.y_links)

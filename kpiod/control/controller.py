@@ -123,8 +123,14 @@ def choose_n(name: str, tau_ticks: int, designs: dict) -> int:
 
 def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: float, *,
                      n: int | None = None, dt_s: float | None = None,
-                     max_link_time_constant_s: float = 10.0) -> Controller:
-    """Build a named controller from a loaded model file (`kpiod.model.modelfile.ModelFile`)."""
+                     max_link_time_constant_s: float = 10.0,
+                     innovation: str = "propagated") -> Controller:
+    """Build a named controller from a loaded model file (`kpiod.model.modelfile.ModelFile`).
+
+    `innovation` selects the chain's form for kpio and kpo (`control/chain.py`): "propagated"
+    (the default: each link an undelayed observer of the previous link's state rolled h steps;
+    the paper's delayed form is unstable in closed loop with our model, docs/control.md) or
+    "delayed" (eq. 20 as written)."""
     if name not in CONTROLLERS:
         raise ControllerBuildError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
     model = model_file.model if model_file is not None else None
@@ -139,16 +145,20 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
     if model is None:
         raise ControllerBuildError(f"{name} needs a model file")
     designs = model_file.extra_meta.get("designs", {})
+    propagated = innovation == "propagated" and name != "kpio-exact"
+    if innovation not in ("propagated", "delayed"):
+        raise ControllerBuildError(f"innovation must be 'propagated' or 'delayed', got {innovation!r}")
     if name == "kpio-exact":
         n, h = 1, 0
     elif n is None:
-        n = choose_n(name, tau, designs)
+        n = choose_n(f"{name}/propagated" if propagated else name, tau, designs)
         h = tau // n
     else:
         if n < 1 or tau % n:
             raise ControllerBuildError(f"{name}: n = {n} does not divide τ = {tau} ticks")
         h = tau // n
-    key = design_key(name, h)
+    key = design_key(f"{name}/propagated" if propagated else name, h)
+    check_h = 0 if propagated else h  # a propagated link compares at its own time
     meta = designs.get(key)
     if meta is None:
         raise ControllerBuildError(f"{name}: the model file has no gain design for h = {h} ticks "
@@ -156,20 +166,23 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
     K_design = model_file.extra_arrays[key + "/K"]
     K_full = model_file.extra_arrays[key + "/K_full"]
     relift, integral = bool(meta["relift"]), name != "kpo"
-    ext = extended_model(model, relift=relift, integral=integral)
+    ext = extended_model(model, relift=relift, integral=integral,
+                         propagated_h=h if propagated else None)
     if K_design.shape != (ext.size, 8):
         raise ControllerBuildError(f"{key}: stored gain has shape {K_design.shape}, the model "
                                    f"needs ({ext.size}, 8)")
     try:
-        check = check_link(ext.A, K_design @ ext.C, h, dt, max_link_time_constant_s,
-                           f"{name} (n = {n}, h = {h})")
+        check = check_link(ext.A, K_design @ ext.C, check_h, dt, max_link_time_constant_s,
+                           f"{name} (n = {n}, h = {h}, {innovation} innovation)")
     except ValueError as err:
         raise ControllerBuildError(str(err)) from err
     if name == "kpio-exact":
         predictor = ExactPredictor(model, K_full, tau, integral=True, relift=relift)
     else:
-        predictor = ChainPredictor(model, K_full, tau, n, integral=integral, relift=relift)
-    notes.append(f"{name}: n = {n}, h = {h} ticks, link radius {check.radius:.4f}, slowest time "
-                 f"constant {check.time_constant_s:.2f} s, relift = {relift}")
+        predictor = ChainPredictor(model, K_full, tau, n, integral=integral, relift=relift,
+                                   innovation="propagated" if propagated else "delayed")
+    notes.append(f"{name}: n = {n}, h = {h} ticks, {innovation} innovation, link radius "
+                 f"{check.radius:.4f}, slowest time constant {check.time_constant_s:.2f} s, "
+                 f"relift = {relift}")
     return Controller(name, predictor, cascade, tau, n, checks=[check], notes=notes)
 

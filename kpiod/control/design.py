@@ -106,16 +106,21 @@ def alpha_search(ext: ExtendedModel, K0: np.ndarray, h: int,
 def design_link(model, name: str, h: int, *, relift: bool,
                 weights: ObserverWeights = ObserverWeights(),
                 alpha_max: tuple[float, float] = (1.0, 1.0),
-                structure: str = "dare", diagonal: DiagonalGains = DiagonalGains()) -> tuple[dict, dict]:
+                structure: str = "dare", diagonal: DiagonalGains = DiagonalGains(),
+                propagated: bool = False) -> tuple[dict, dict]:
     """Design one link for controller `name` ("kpio", "kpo" or "kpio-exact", the latter h = 0).
 
     structure "dare": K₀ from the dual DARE with `weights`; "diagonal": K₀ = `diagonal`'s matrix.
-    For h = 0 K₀ is used as is; for h > 0 it is scaled by the α search.
+    For h = 0 K₀ is used as is; for h > 0 it is scaled by the α search. propagated: the link of
+    a propagated-innovation chain with references rolled h steps (its C sees d through G_h,
+    `extended_model`), checked at h = 0.
     Returns (arrays, meta): arrays "K" (on the model the predictor runs, for the check) and
     "K_full" (embedded in the predictor's full state); meta with α, radius, time constant.
     """
     integral = name != "kpo"
-    ext = extended_model(model, relift=relift, integral=integral)
+    ext = extended_model(model, relift=relift, integral=integral,
+                         propagated_h=h if propagated else None)
+    check_h = 0 if propagated else h  # a propagated link compares at its own time
     if structure == "dare":
         K0 = dare_gain(ext, weights)
     elif structure == "diagonal":
@@ -123,14 +128,14 @@ def design_link(model, name: str, h: int, *, relift: bool,
     else:
         raise ValueError(f"gain structure must be 'dare' or 'diagonal', got {structure!r}")
     n_z = ext.size - (8 if integral else 0)
-    if h == 0:
+    if check_h == 0:
         alpha_z, alpha_d, radius = 1.0, 1.0, link_radius(ext.A, K0 @ ext.C, 0)
     else:
-        alpha_z, alpha_d, radius = alpha_search(ext, K0, h, alpha_max)
+        alpha_z, alpha_d, radius = alpha_search(ext, K0, check_h, alpha_max)
     K = K0.copy()
     K[:n_z] *= alpha_z
     K[n_z:] *= alpha_d
-    meta = {"h": h, "alpha_z": alpha_z, "alpha_d": alpha_d, "radius": radius,
+    meta = {"h": h, "propagated": propagated, "alpha_z": alpha_z, "alpha_d": alpha_d, "radius": radius,
             "time_constant_s": time_constant_s(radius, model.dt_s), "relift": relift,
             "form": ext.form, "structure": structure,
             "weights": asdict(weights) if structure == "dare" else asdict(diagonal)}

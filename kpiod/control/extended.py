@@ -40,8 +40,13 @@ class ExtendedModel:
         return self.A.shape[0]
 
 
-def extended_model(model, *, relift: bool, integral: bool, nu0=None) -> ExtendedModel:
-    """The extended model of `model` (a KoopmanModel) for a predictor with these options."""
+def extended_model(model, *, relift: bool, integral: bool, nu0=None,
+                   propagated_h: int | None = None) -> ExtendedModel:
+    """The extended model of `model` (a KoopmanModel) for a predictor with these options.
+
+    propagated_h: the link compares with a reference rolled h steps with its own d added every
+    step (`ChainPredictor`, innovation "propagated"), so its innovation sees the discrepancy
+    error through G_h = Σ_{j<h} A_z^j E as well: C = [C_c, −C_c G_h]."""
     dt = model.dt_s
     nv = model.observables.size
     if relift:
@@ -73,6 +78,13 @@ def extended_model(model, *, relift: bool, integral: bool, nu0=None) -> Extended
         A, B = Ae, Be
     C = np.zeros((Q, A.shape[0]))
     C[:, :Q] = np.eye(Q)
+    if propagated_h and integral:
+        Az, E = A[:nz, :nz], A[:nz, nz:]
+        G, Aj = np.zeros_like(E), np.eye(nz)
+        for _ in range(propagated_h):
+            G += Aj @ E
+            Aj = Aj @ Az
+        C[:, nz:] = -G[:Q]
     return ExtendedModel(A=A, B=B, C=C, form="reduced" if relift else "full", integral=integral)
 
 
