@@ -1,0 +1,167 @@
+"""`kpiod ctl COMMAND`: one request to the running daemon over its control socket
+(`kpiod/io/control_socket.py`; the commands are the core's, `kpiod/core.py`).
+
+    kpiod ctl status|engage|disengage|hold|set-origin [--socket PATH] [--state-dir DIR] [--json]
+    kpiod ctl goto X Y Z YAW ...      mission frame: m (NED, z = depth), rad
+    kpiod ctl mission [FILE] ...      a mission file (TOML); without it the configured mission
+
+Exit codes: 0 the daemon replied ok, 1 it refused (the reason is printed), 2 bad arguments
+(argparse, an unreadable mission file or config), 3 no socket, or no reply within --timeout-s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+
+from kpiod.config import ConfigError, CtlConfig, load_config
+from kpiod.io.control_socket import SOCKET_NAME, control_socket_path
+
+EXIT_OK, EXIT_REFUSED, EXIT_BAD_ARGUMENTS, EXIT_NO_DAEMON = 0, 1, 2, 3
+DEFAULT_TIMEOUT_S = 2.0
+MAX_REPLY_BYTES = 1 << 20
+PLAIN_COMMANDS = ("status", "engage", "disengage", "hold", "set-origin")
+
+
+class NoDaemon(Exception):
+    """The socket is missing, refuses the connection, or nothing answered in time."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--socket", default=None, help="the control socket (default: where the "
+                        "daemon puts it, docs/daemon.md)")
+    common.add_argument("--state-dir", default=None, help="the daemon's --state-dir (its socket "
+                        "lives there when no runtime directory is writable)")
+    common.add_argument("--config", default=None, help="the daemon's config, for ctl.socket_path")
+    common.add_argument("--json", action="store_true", help="print the reply line as JSON")
+    common.add_argument("--timeout-s", type=float, default=DEFAULT_TIMEOUT_S,
+                        help=f"reply timeout in s (default {DEFAULT_TIMEOUT_S})")
+    sub = parser.add_subparsers(dest="ctl_command", metavar="CTL_COMMAND", required=True)
+    for name in PLAIN_COMMANDS:
+        sub.add_parser(name, parents=[common], help=f"send {name}")
+    goto = sub.add_parser("goto", parents=[common], help="go to a pose in the mission frame")
+    for axis, unit in (("x", "m, north"), ("y", "m, east"), ("z", "m, depth"), ("yaw", "rad")):
+        goto.add_argument(axis, type=float, metavar=axis.upper(), help=unit)
+    mission = sub.add_parser("mission", parents=[common], help="start a mission")
+    mission.add_argument("file", nargs="?", default=None, metavar="FILE",
+                         help="mission TOML (default: the daemon's configured mission)")
+
+
+def request_for(args: argparse.Namespace) -> dict:
+    """The JSON request of the parsed command line; OSError/UnicodeError for a bad FILE."""
+    cmd = args.ctl_command
+    if cmd == "goto":
+        return {"cmd": cmd, "x": args.x, "y": args.y, "z": args.z, "yaw": args.yaw}
+    if cmd == "mission" and args.file is not None:
+        return {"cmd": cmd, "text": Path(args.file).read_bytes().decode("utf-8")}
+    return {"cmd": cmd}
+
+
+def socket_candidates(configured: str, state_dir: str | None,
+                      environ: Mapping[str, str] = os.environ) -> list[Path]:
+    """Where the daemon may listen, the daemon's own choice first (control_socket_path), then
+    the other places of the same order (a client may not share the daemon's permissions)."""
+    default = CtlConfig().socket_path
+    if configured != default:
+        return [Path(configured)]
+    places = [Path(default)]
+    if environ.get("XDG_RUNTIME_DIR"):
+        places.append(Path(environ["XDG_RUNTIME_DIR"]) / "kpiod" / SOCKET_NAME)
+    if state_dir is not None:
+        places.append(Path(state_dir) / SOCKET_NAME)
+    try:
+        chosen = control_socket_path(configured, default, state_dir, environ)
+    except ValueError:
+        return places
+    return [chosen, *(p for p in places if p != chosen)]
+
+
+def find_socket(candidates: list[Path]) -> Path:
+    """The first candidate that exists; NoDaemon naming them all otherwise."""
+    for path in candidates:
+        if path.exists():
+            return path
+    raise NoDaemon(f"no control socket at {', '.join(map(str, candidates))} "
+                   "(is the daemon running? give --socket or --state-dir)")
+
+
+def exchange(path: Path, request: dict, timeout_s: float) -> dict:
+    """Send one request line and return the reply object; blocks at most timeout_s per
+    socket operation. NoDaemon for a refused connection, a timeout, or a reply that is no JSON
+    object."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC) as sock:
+        sock.settimeout(timeout_s)
+        try:
+            sock.connect(str(path))
+            sock.sendall(json.dumps(request, separators=(",", ":")).encode() + b"\n")
+            reply = bytearray()
+            while b"\n" not in reply and len(reply) <= MAX_REPLY_BYTES:
+                chunk = sock.recv(65536)
+                if not chunk:
+                    raise NoDaemon(f"{path}: the daemon closed the connection without a reply")
+                reply += chunk
+        except TimeoutError:
+            raise NoDaemon(f"{path}: no reply within {timeout_s:g} s") from None
+        except OSError as error:
+            raise NoDaemon(f"{path}: {error.strerror or error}") from None
+    line = bytes(reply.split(b"\n", 1)[0])
+    try:
+        obj = json.loads(line)
+    except ValueError:
+        obj = None
+    if not isinstance(obj, dict):
+        raise NoDaemon(f"{path}: the reply is not a JSON object: {line[:80]!r}")
+    return obj
+
+
+def _value(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return ", ".join(f"{k}={_value(v)}" for k, v in value.items())
+    return str(value)
+
+
+def describe(reply: dict) -> str:
+    """A reply for a person: 'cmd: ok' then one 'key: value' line per field."""
+    fields = {k: v for k, v in reply.items() if k not in ("ok", "cmd", "id", "error")}
+    head = f"{reply.get('cmd')}: ok"
+    return "\n".join([head, *(f"  {key}: {_value(value)}" for key, value in fields.items())])
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        request = request_for(args)
+        configured = (load_config(args.config).ctl.socket_path if args.config
+                      else CtlConfig().socket_path)
+    except (OSError, UnicodeError, ConfigError) as error:
+        print(f"kpiod ctl: {error}", file=sys.stderr)
+        return EXIT_BAD_ARGUMENTS
+    if not args.timeout_s > 0:
+        print(f"kpiod ctl: --timeout-s must be > 0, got {args.timeout_s}", file=sys.stderr)
+        return EXIT_BAD_ARGUMENTS
+    try:
+        path = Path(args.socket) if args.socket else find_socket(
+            socket_candidates(configured, args.state_dir))
+        reply = exchange(path, request, args.timeout_s)
+    except NoDaemon as error:
+        print(f"kpiod ctl: {error}", file=sys.stderr)
+        return EXIT_NO_DAEMON
+    ok = reply.get("ok") is True
+    if args.json:
+        print(json.dumps(reply, separators=(",", ":")))
+    elif ok:
+        print(describe(reply))
+    if not ok:
+        print(f"kpiod ctl {args.ctl_command}: refused: {reply.get('error', reply)}",
+              file=sys.stderr)
+        return EXIT_REFUSED
+    return EXIT_OK
