@@ -42,7 +42,12 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from kpiod import DT_S
-from kpiod.io.links import MAVLINK_SILENCE_TIMEOUT_S, parse_endpoint
+from kpiod.io.links import (
+    DVL_SILENCE_TIMEOUT_S,
+    MAVLINK_SILENCE_TIMEOUT_S,
+    open_endpoint,
+    parse_endpoint,
+)
 from kpiod.io.status import Transport
 from kpiod.protocol.a50_json import A50JsonDecoder
 from kpiod.protocol.a50_serial import A50SerialDecoder
@@ -88,6 +93,11 @@ TEST_PWM = (1700, 1300)
 # --- waiting: real time, or a lockstep simulation in the tests --------------------------------
 
 
+def wait_readable(fd: int, timeout_s: float) -> None:
+    """Block until ``fd`` is readable or ``timeout_s`` passed (just the timeout for fd -1)."""
+    select.select([fd] if fd >= 0 else [], [], [], timeout_s)
+
+
 @dataclass
 class Pump:
     """How the probe waits: ``now()`` in s, ``wait(fd, timeout_s)`` returns when ``fd`` (-1: no
@@ -95,8 +105,7 @@ class Pump:
     step an in-process SITL instead."""
 
     now: Callable[[], float] = time.monotonic
-    wait: Callable[[int, float], None] = lambda fd, timeout_s: select.select(
-        [fd] if fd >= 0 else [], [], [], timeout_s) and None
+    wait: Callable[[int, float], None] = wait_readable
 
     def clock_ns(self) -> int:
         return int(self.now() * 1e9)
@@ -219,7 +228,7 @@ def probe_dvl(args: argparse.Namespace, out: TextIO = sys.stdout, pump: Pump | N
         endpoint = parse_endpoint(f"tcp:{args.tcp}" if args.tcp else f"serial:{args.serial}:"
                                   f"{args.baud}")
         printer = DvlPrinter(args.format or ("json" if args.tcp else "serial"), out, args.count)
-        transport = _open(endpoint, pump)
+        transport = _open(endpoint, pump, DVL_SILENCE_TIMEOUT_S)
         start = pump.now()
 
         def handle(chunks: list[bytes], now: float) -> bool:
@@ -238,10 +247,9 @@ def probe_dvl(args: argparse.Namespace, out: TextIO = sys.stdout, pump: Pump | N
     return EXIT_OK if printer.decoded else EXIT_NOT_OK
 
 
-def _open(endpoint, pump: Pump) -> Transport:
-    from kpiod.io.links import open_endpoint
-
-    return open_endpoint("probe", endpoint, silence_timeout_s=MAVLINK_SILENCE_TIMEOUT_S,
+def _open(endpoint, pump: Pump, silence_timeout_s: float) -> Transport:
+    """The daemon's transport for ``endpoint`` on the pump's clock."""
+    return open_endpoint("probe", endpoint, silence_timeout_s=silence_timeout_s,
                          clock=pump.clock_ns)
 
 
@@ -286,7 +294,8 @@ class OverrideCheck:
 
     def override_channels(self) -> list[int]:
         """ch1–6 neutral, ch7–8 ignored, the test value on the test channel, others ignored."""
-        channels = [NEUTRAL_PWM] * MOTION_CHANNELS + [RC_IGNORE] * (LEGACY_CHANNELS - MOTION_CHANNELS)
+        channels = [NEUTRAL_PWM] * MOTION_CHANNELS
+        channels += [RC_IGNORE] * (LEGACY_CHANNELS - MOTION_CHANNELS)
         channels += [0] * (RC_OVERRIDE_CHANNELS - LEGACY_CHANNELS)  # 0 = ignore on ch9–18
         channels[self.test_channel - 1] = self.test_pwm
         return channels
@@ -305,7 +314,8 @@ class OverrideCheck:
         frame = self.codec.rc_channels_override(*self.target, self.release_channels())
         return [frame, frame]
 
-    def _decide(self, accepted: bool | None, reason: str, after: MavlinkMessage | None) -> None:
+    def decide(self, accepted: bool | None, reason: str, after: MavlinkMessage | None) -> None:
+        """Set the verdict, with the RC channels before the check and after it (µs)."""
         def channels(msg):
             return None if msg is None else [_channel(msg, i) for i in range(1, 19)]
 
@@ -330,10 +340,10 @@ class OverrideCheck:
         if self.result is not None:
             return frames
         if self.armed and self.override_sent:
-            self._decide(None, "the vehicle armed during the check: stopped and released", rc)
+            self.decide(None, "the vehicle armed during the check: stopped and released", rc)
             return frames + self.release()
         if self.armed:
-            self._decide(None, "armed: the probe sends overrides only while disarmed", rc)
+            self.decide(None, "armed: the probe sends overrides only while disarmed", rc)
             return frames
         if self.before is None:
             if rc is not None:
@@ -355,7 +365,7 @@ class OverrideCheck:
             frames.append(self._request_rc_channels())
             self.override_sent, self._override_s = True, now
         elif now - self._started_s > self.timeout_s:
-            self._decide(False, f"RC_CHANNELS did not follow the override within "
+            self.decide(False, f"RC_CHANNELS did not follow the override within "
                          f"{self.timeout_s:g} s: the autopilot drops overrides from sysid "
                          f"{self.source[0]} (set SYSID_MYGCS / MAV_GCS_SYSID to it, "
                          "notes/ardusub.md §1)", rc)
@@ -366,11 +376,11 @@ class OverrideCheck:
         test = _channel(rc, self.test_channel)
         forward_before = _channel(self.before, FORWARD_CHANNEL)
         if test == self.test_pwm:
-            self._decide(True, f"ch{self.test_channel} read the test value {self.test_pwm} µs "
+            self.decide(True, f"ch{self.test_channel} read the test value {self.test_pwm} µs "
                          f"after the override (before: {_channel(self.before, self.test_channel)})",
                          rc)
         elif forward_before != NEUTRAL_PWM and _channel(rc, FORWARD_CHANNEL) == NEUTRAL_PWM:
-            self._decide(True, f"ch5 moved from {forward_before} to the neutral override "
+            self.decide(True, f"ch5 moved from {forward_before} to the neutral override "
                          f"(ch{self.test_channel} is not reported)", rc)
 
 
@@ -394,7 +404,7 @@ def probe_autopilot(args: argparse.Namespace, out: TextIO = sys.stdout,
         return EXIT_OK
     check = OverrideCheck(codec, (args.sysid, args.compid),
                           (args.target_system, args.target_component), args.test_channel)
-    transport = _open(parse_endpoint(args.udp), pump)
+    transport = _open(parse_endpoint(args.udp), pump, MAVLINK_SILENCE_TIMEOUT_S)
 
     def handle(chunks: list[bytes], now: float) -> bool:
         messages = [m for chunk in chunks for m in codec.parse(chunk)]
@@ -414,7 +424,7 @@ def probe_autopilot(args: argparse.Namespace, out: TextIO = sys.stdout,
               f"{args.udp} ({codec.stats.frames} frames)", file=sys.stderr)
         return EXIT_NO_DEVICE
     if check.result is None:
-        check._decide(None, "no RC_CHANNELS from the autopilot: cannot tell", None)
+        check.decide(None, "no RC_CHANNELS from the autopilot: cannot tell", None)
     emit(out, check.result)
     return EXIT_OK if check.result["overrides_accepted"] else EXIT_NOT_OK
 
