@@ -59,8 +59,9 @@ class RcActuator:
             raise ValueError(f"actuator mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
         self.t200 = T200(battery_v)
-        self._pwm = [float(p) for p in self.t200.pwm_us]
         self._thrust = [float(f) for f in self.t200.force_n]
+        if len(self._thrust) != 201 or not np.allclose(np.diff(self.t200.pwm_us), 4.0):
+            raise ValueError("the T200 table must be on the 1100–1900 µs grid in 4 µs steps")
         self._factors = [[float(v) for v in row] for row in MOTOR_FACTORS]
         self._alloc = [[float(v) for v in ALLOCATION[r]] for r in _FORCE_ROW]
         self.yaw_torque_max = self._single_axis_force(YAW, 1.0, physical=True)
@@ -88,7 +89,14 @@ class RcActuator:
 
     # --- forward model ---------------------------------------------------------------------
     def _thruster_force(self, output: float) -> float:
-        return _interp(1500.0 + 400.0 * min(max(output, -1.0), 1.0), self._pwm, self._thrust)
+        """T200 force (N) for a motor output: the table's 4 µs grid is uniform in the output
+        (index 100·(1 + u)), so the lookup is arithmetic, not a search."""
+        x = 100.0 * (1.0 + min(max(output, -1.0), 1.0))
+        i = int(x)
+        t = self._thrust
+        if i >= 200:
+            return t[200]
+        return t[i] + (t[i + 1] - t[i]) * (x - i)
 
     def _single_axis_force(self, axis: int, s: float, physical: bool = False) -> float:
         if axis == YAW and self.mode == "stabilize" and not physical:
@@ -145,7 +153,7 @@ class RcActuator:
 
     def _hold_outputs(self, horizontal_forces: list[float], thr: float) -> tuple[float, float]:
         """Roll and pitch outputs of the vertical group that cancel the horizontal group's roll
-        and pitch moments (N·m), each found by bisection on its own pattern (roll +,−,+,−; pitch
+        and pitch moments (N·m), each found by regula falsi on its own pattern (roll +,−,+,−; pitch
         −,−,+,+) around the throttle output: ArduSub's attitude loop at steady state."""
         k_h = sum(self._alloc_k[i] * horizontal_forces[i] for i in range(4))
         m_h = sum(self._alloc_m[i] * horizontal_forces[i] for i in range(4))
@@ -156,15 +164,29 @@ class RcActuator:
             if abs(target) < 1e-9:  # nothing to hold: stay in the middle of the deadband
                 outputs.append(0.0)
                 continue
-            lo, hi = -1.0, 1.0
-            for _ in range(10):
-                mid = 0.5 * (lo + hi)
-                moment = sum(row[i] * self._thruster_force(o + mid * f[i][column]) for i in range(4, 8))
-                if moment < target:
-                    lo = mid
+
+            def residual(p: float, row=row, column=column, target=target) -> float:
+                return sum(row[i] * self._thruster_force(o + p * f[i][column])
+                           for i in range(4, 8)) - target
+
+            # the moment is increasing and piecewise linear in p: Illinois regula falsi
+            a, b = -1.0, 1.0
+            fa, fb = residual(a), residual(b)
+            if fa >= 0.0 or fb <= 0.0:  # beyond what the verticals can hold: saturate
+                outputs.append(a if fa >= 0.0 else b)
+                continue
+            c = 0.0
+            for _ in range(8):
+                c = b - fb * (b - a) / (fb - fa)
+                fc = residual(c)
+                if abs(fc) < 1e-3:
+                    break
+                if fc * fb < 0.0:
+                    a, fa = b, fb
                 else:
-                    hi = mid
-            outputs.append(0.5 * (lo + hi))
+                    fa *= 0.5
+                b, fb = c, fc
+            outputs.append(c)
         return outputs[0], outputs[1]
 
     # --- inverse ---------------------------------------------------------------------------
@@ -246,9 +268,9 @@ class RcActuator:
 
     def _correct_heave(self, z: float, sticks, u_applied, saturated) -> None:
         """Secant steps on the heave stick so that the full forward model (attitude hold
-        included) gives the requested Z; keeps the best stick found."""
+        included) gives the requested Z; keeps the best stick found and its force."""
         s0, z0 = float(sticks[HEAVE]), float(u_applied[HEAVE])
-        best_s, best_err = s0, abs(z0 - z)
+        best_err = abs(z0 - z)
         if best_err < 0.05:
             return
         trial, force = self._trial, self._force
@@ -259,14 +281,13 @@ class RcActuator:
             self.force_from_sticks(trial, force)
             z1 = float(force[HEAVE])
             if abs(z1 - z) < best_err:
-                best_s, best_err = s1, abs(z1 - z)
+                best_err = abs(z1 - z)
+                sticks[HEAVE] = s1
+                saturated[HEAVE] = abs(s1) >= 1.0
+                u_applied[:] = force
             if z1 == z0 or best_err < 0.05:
                 break
             s0, z0, s1 = s1, z1, min(max(s1 + (z - z1) * (s1 - s0) / (z1 - z0), -1.0), 1.0)
-        if best_s != float(sticks[HEAVE]):
-            sticks[HEAVE] = best_s
-            saturated[HEAVE] = abs(best_s) >= 1.0
-            self.force_from_sticks(sticks, u_applied)
 
 
 def pwm_from_stick(s: float) -> int:
