@@ -148,8 +148,10 @@ def test_a_core_replays_recorded_rx_byte_for_byte():
         recorded.append((k, Rx(list(rx.dvl), list(rx.autopilot), list(rx.topside),
                                list(rx.ctl))))
         sent.append(core.step(k, k * 40_000_000, rx)[0].autopilot)
-    replay = make_core()
-    run(replay, Scene(), range(0, tick))  # same bytes before `tick` (the scene is scripted)
+    replay, replay_scene = make_core(), Scene()
+    replay_scene.velocity = scene_velocity = (0.1, 0.0, 0.0)
+    assert scene_velocity == scene.velocity
+    run(replay, replay_scene, range(0, tick))  # same bytes before `tick` (the scene is scripted)
     assert [replay.step(k, k * 40_000_000, rx)[0].autopilot for k, rx in recorded] == sent
 
 
