@@ -32,6 +32,8 @@ from kpiod.vehicle import ALLOCATION, MOTOR_FACTORS, T200
 
 SURGE, SWAY, HEAVE, YAW = 0, 1, 2, 3
 MODES = ("stabilize", "manual")
+HOLD_COUPLING_MIN_N = 1.0
+"""Heave force (N) of the attitude hold below which `apply` does not re-aim the heave stick."""
 YAW_DEAD_ZONE = 40.0 / 400.0
 """ArduSub's yaw pilot dead zone (40 µs of 400) as a stick fraction (STABILIZE rate demand)."""
 
@@ -83,6 +85,8 @@ class RcActuator:
         self._alloc_k = [float(v) for v in ALLOCATION[3]]
         self._alloc_m = [float(v) for v in ALLOCATION[4]]
         self._sticks = np.zeros(4)
+        self._trial = np.zeros(4)
+        self._force = np.zeros(4)
         self._motor = [0.0] * 8
 
     # --- forward model ---------------------------------------------------------------------
@@ -260,7 +264,34 @@ class RcActuator:
                 sticks_out[a] /= g
                 saturated[a] = saturated[a] or sticks_out[a] != 0.0
         self.force_from_sticks(sticks_out, u_applied)
+        if self.mode == "stabilize" and not saturated[HEAVE]:
+            self._correct_heave(z, sticks_out, u_applied, saturated)
         return sticks_out
+
+    def _correct_heave(self, z: float, sticks, u_applied, saturated) -> None:
+        """Secant steps on the heave stick so that the full forward model (attitude hold
+        included) gives the requested Z; keeps the best stick found and its force. Only where
+        the attitude hold's coupling is significant (≥ HOLD_COUPLING_MIN_N): at hover, re-aiming
+        small requests limit-cycles across the T200 deadband."""
+        s0, z0 = float(sticks[HEAVE]), float(u_applied[HEAVE])
+        best_err = abs(z0 - z)
+        if best_err < 0.05 or abs(z0 - self._single_axis_force(HEAVE, s0)) < HOLD_COUPLING_MIN_N:
+            return
+        trial, force = self._trial, self._force
+        trial[:] = sticks
+        s1 = min(max(s0 + (0.02 if z < z0 else -0.02), -1.0), 1.0)  # heave +stick = up (Z < 0)
+        for _ in range(2):
+            trial[HEAVE] = s1
+            self.force_from_sticks(trial, force)
+            z1 = float(force[HEAVE])
+            if abs(z1 - z) < best_err:
+                best_err = abs(z1 - z)
+                sticks[HEAVE] = s1
+                saturated[HEAVE] = abs(s1) >= 1.0
+                u_applied[:] = force
+            if z1 == z0 or best_err < 0.05:
+                break
+            s0, z0, s1 = s1, z1, min(max(s1 + (z - z1) * (s1 - s0) / (z1 - z0), -1.0), 1.0)
 
 
 def pwm_from_stick(s: float) -> int:
