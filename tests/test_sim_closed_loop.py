@@ -89,10 +89,13 @@ def test_a_start_on_the_floor_is_an_abort_not_a_crash():
     assert result.failsafe == "floor" and not result.success and result.metrics is None
 
 
+_NOT_YET = pytest.mark.xfail(strict=True, reason="kpio does not yet hold the 0.1 m success band "
+                             "on this task (docs/results.md); strict: an unexpected pass fails")
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="no predictor holds the 0.1 m success band on every "
-                   "Table-2 task yet (docs/results.md); strict: an unexpected pass fails the run")
-@pytest.mark.parametrize("index", range(4))
+@pytest.mark.parametrize("index", [0, pytest.param(1, marks=_NOT_YET),
+                                   pytest.param(2, marks=_NOT_YET), pytest.param(3, marks=_NOT_YET)])
 def test_shipped_kpio_solves_the_paper_table2_tasks(index):
     from kpiod.model.modelfile import load_model
 
