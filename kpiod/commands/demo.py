@@ -469,30 +469,15 @@ def _num(value, spec: str) -> str:
 def plot(out: Path, flight: dict, demo) -> list[Path]:
     """`demo-errors.png` (pose errors against time) and `demo-trajectory.png` (x–y track and
     depth), from the true pose over the flight."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from kpiod.sim.metrics import pose_error
+    from kpiod.sim.plots import pyplot, save_error_plot
 
+    plt = pyplot()
     t, pose, target = flight["truth_t"], flight["truth_pose"], flight["truth_goal"]
     e = pose_error(np.broadcast_to(target, pose.shape), pose)
     title = "kpiod demo — " + ("reached" if demo.success else "not reached")
-    fig, (ax_lin, ax_yaw) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for i, name in enumerate(("x", "y", "z")):
-        ax_lin.plot(t, e[:, i], label=f"e_{name}")
-    ax_lin.set_ylabel("error (m)")
-    ax_lin.legend(loc="upper right")
-    ax_yaw.plot(t, e[:, 3], color="tab:red", label="e_ψ")
-    ax_yaw.set_ylabel("error (rad)")
-    ax_yaw.set_xlabel("time since the set-point (s)")
-    ax_yaw.legend(loc="upper right")
-    fig.suptitle(title)
-    fig.tight_layout()
-    paths = [out / "demo-errors.png", out / "demo-trajectory.png"]
-    fig.savefig(paths[0], dpi=110)
-    plt.close(fig)
+    paths = [save_error_plot(out / "demo-errors.png", t, e, title, "time since the set-point (s)"),
+             out / "demo-trajectory.png"]
     fig, (ax_xy, ax_z) = plt.subplots(1, 2, figsize=(9, 4))
     ax_xy.plot(pose[:, 1], pose[:, 0], label="true")
     ax_xy.plot([target[1]], [target[0]], "o", color="tab:orange", label="goal")

@@ -113,31 +113,16 @@ def _print_table(report: dict) -> None:
 def plot_task(result: TaskResult, stem: Path) -> list[Path]:
     """`<stem>-errors.png` (pose errors against time, as the paper's Figs 3–11) and
     `<stem>-trajectory.png` (x–y track and depth); returns the paths written."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from kpiod.sim.metrics import pose_error
+    from kpiod.sim.plots import pyplot, save_error_plot
 
+    plt = pyplot()
     tr, w = result.trace, result.window
     t = tr.t[w] - (result.step_tick or 0) * DT_S
     e = pose_error(tr.ref[w], tr.truth[w, :4])
     title = f"{result.task.name} — {result.controller}" + ("" if result.success else " (failed)")
-    fig, (ax_lin, ax_yaw) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for i, name in enumerate(("x", "y", "z")):
-        ax_lin.plot(t, e[:, i], label=f"e_{name}")
-    ax_lin.set_ylabel("error (m)")
-    ax_lin.legend(loc="upper right")
-    ax_yaw.plot(t, e[:, 3], color="tab:red", label="e_ψ")
-    ax_yaw.set_ylabel("error (rad)")
-    ax_yaw.set_xlabel("time since the step (s)")
-    ax_yaw.legend(loc="upper right")
-    fig.suptitle(title)
-    fig.tight_layout()
-    paths = [stem.with_name(stem.name + "-errors.png")]
-    fig.savefig(paths[0], dpi=110)
-    plt.close(fig)
+    paths = [save_error_plot(stem.with_name(stem.name + "-errors.png"), t, e, title,
+                             "time since the step (s)")]
 
     fig, (ax_xy, ax_z) = plt.subplots(1, 2, figsize=(9, 4))
     ax_xy.plot(tr.truth[w, 1], tr.truth[w, 0], label="true")

@@ -22,14 +22,7 @@ from kpiod.protocol.dvl_records import (
     DvlResponse,
     DvlVelocity,
 )
-from kpiod.protocol.dvl_stream import (
-    EXCERPT_CHARS,
-    MAX_LINE_BYTES,
-    DuplicateFilter,
-    DvlStats,
-    LineFramer,
-    Rejected,
-)
+from kpiod.protocol.dvl_stream import EXCERPT_CHARS, LineDecoder, Rejected
 
 FORMAT = "json_v3.3"
 """The protocol version the encoders announce (A50 software 2.7.2)."""
@@ -175,38 +168,13 @@ def _response(obj: dict[str, Any]) -> DvlResponse:
     )
 
 
-class A50JsonDecoder:
+class A50JsonDecoder(LineDecoder):
     """Turns the bytes of one TCP connection into DVL records; see the module docstring.
 
     Duplicates are dropped per kind (velocity, velocity_water, position): a velocity report
     with the same `time_of_validity` as the previous one, or, without it, a line byte-identical
     to the previous one. Responses are never dropped (two trigger_ping answers look alike).
     """
-
-    def __init__(self, max_line_bytes: int = MAX_LINE_BYTES) -> None:
-        self.stats = DvlStats()
-        self._framer = LineFramer(self.stats, max_line_bytes)
-        self._duplicates = DuplicateFilter()
-
-    @property
-    def pending_bytes(self) -> int:
-        """Bytes of an unfinished line waiting for its terminator."""
-        return self._framer.pending_bytes
-
-    def feed(self, data: bytes) -> list[DvlRecord]:
-        records: list[DvlRecord] = []
-        for line in self._framer.feed(data):
-            record = self._decode_line(line)
-            if record is not None:
-                records.append(record)
-        return records
-
-    def _decode_line(self, line: bytes) -> DvlRecord | None:
-        self.stats.lines += 1
-        try:
-            return self._dispatch(line)
-        except Rejected as rejected:
-            return rejected.record(self.stats)
 
     def _dispatch(self, line: bytes) -> DvlRecord | None:
         try:

@@ -22,7 +22,7 @@ from kpiod.protocol.dvl_records import (
     DvlTransducer,
     DvlVelocity,
 )
-from kpiod.protocol.dvl_stream import MAX_LINE_BYTES, DuplicateFilter, DvlStats, LineFramer, Rejected
+from kpiod.protocol.dvl_stream import LineDecoder, Rejected
 
 
 def _crc8_table() -> tuple[int, ...]:
@@ -263,37 +263,15 @@ def _verify(text: str) -> tuple[str, bool]:
     return body, True
 
 
-class A50SerialDecoder:
+class A50SerialDecoder(LineDecoder):
     """Turns the bytes of the serial port into DVL records; see the module docstring.
 
     Duplicates are dropped as in the JSON decoder: a velocity sentence with the previous one's
     time_of_validity (wrz, wrs), or a line byte-identical to the previous one of its kind.
     """
 
-    def __init__(self, max_line_bytes: int = MAX_LINE_BYTES) -> None:
-        self.stats = DvlStats()
-        self._framer = LineFramer(self.stats, max_line_bytes)
-        self._duplicates = DuplicateFilter()
-
-    @property
-    def pending_bytes(self) -> int:
-        """Bytes of an unfinished line waiting for its terminator."""
-        return self._framer.pending_bytes
-
-    def feed(self, data: bytes) -> list[DvlRecord]:
-        records: list[DvlRecord] = []
-        for line in self._framer.feed(data.replace(b"\r", b"\n")):
-            record = self._decode_line(line)
-            if record is not None:
-                records.append(record)
-        return records
-
-    def _decode_line(self, line: bytes) -> DvlRecord | None:
-        self.stats.lines += 1
-        try:
-            return self._dispatch(line)
-        except Rejected as rejected:
-            return rejected.record(self.stats)
+    def _normalise(self, data: bytes) -> bytes:
+        return data.replace(b"\r", b"\n")  # the serial protocol also ends sentences with a bare CR
 
     def _dispatch(self, line: bytes) -> DvlRecord | None:
         try:

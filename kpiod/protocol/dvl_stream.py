@@ -116,3 +116,38 @@ class DuplicateFilter:
         repeat = self._last.get(kind) == key
         self._last[kind] = key
         return repeat
+
+
+class LineDecoder:
+    """The shared shape of the A50 decoders: bounded framing, counters, and one record (or a
+    counted `DvlError`) per line; a subclass says how a line decodes (`_dispatch`) and may
+    normalise the bytes before framing (`_normalise`)."""
+
+    def __init__(self, max_line_bytes: int = MAX_LINE_BYTES) -> None:
+        self.stats = DvlStats()
+        self._framer = LineFramer(self.stats, max_line_bytes)
+        self._duplicates = DuplicateFilter()
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of an unfinished line waiting for its terminator."""
+        return self._framer.pending_bytes
+
+    def feed(self, data: bytes) -> list:
+        records = []
+        for line in self._framer.feed(self._normalise(data)):
+            record = self._decode_line(line)
+            if record is not None:
+                records.append(record)
+        return records
+
+    def _normalise(self, data: bytes) -> bytes:
+        return data
+
+    def _decode_line(self, line: bytes):
+        self.stats.lines += 1
+        try:
+            return self._dispatch(line)
+        except Rejected as rejected:
+            return rejected.record(self.stats)
+
