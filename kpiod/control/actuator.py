@@ -160,27 +160,23 @@ class RcActuator:
         k_h = sum(self._alloc_k[i] * horizontal_forces[i] for i in range(4))
         m_h = sum(self._alloc_m[i] * horizontal_forces[i] for i in range(4))
         o = -thr  # vertical motors' throttle factor is −1
-        f = self._factors
         outputs = []
         for target, column, row in ((-k_h, 0, self._alloc_k), (-m_h, 1, self._alloc_m)):
             if abs(target) < 1e-9:  # nothing to hold: stay in the middle of the deadband
                 outputs.append(0.0)
                 continue
 
-            def residual(p: float, row=row, column=column, target=target) -> float:
-                return sum(row[i] * self._thruster_force(o + p * f[i][column])
-                           for i in range(4, 8)) - target
-
             # the moment is increasing and piecewise linear in p: Illinois regula falsi
             a, b = -1.0, 1.0
-            fa, fb = residual(a), residual(b)
+            fa = self._hold_residual(a, o, row, column, target)
+            fb = self._hold_residual(b, o, row, column, target)
             if fa >= 0.0 or fb <= 0.0:  # beyond what the verticals can hold: saturate
                 outputs.append(a if fa >= 0.0 else b)
                 continue
             c = 0.0
             for _ in range(8):
                 c = b - fb * (b - a) / (fb - fa)
-                fc = residual(c)
+                fc = self._hold_residual(c, o, row, column, target)
                 if abs(fc) < 1e-3:
                     break
                 if fc * fb < 0.0:
@@ -190,6 +186,13 @@ class RcActuator:
                 b, fb = c, fc
             outputs.append(c)
         return outputs[0], outputs[1]
+
+    def _hold_residual(self, p: float, o: float, row: list[float], column: int,
+                       target: float) -> float:
+        """The verticals' moment (N·m) for hold output p around throttle output o, minus the
+        moment to cancel."""
+        f = self._factors
+        return sum(row[i] * self._thruster_force(o + p * f[i][column]) for i in range(4, 8)) - target
 
     # --- inverse ---------------------------------------------------------------------------
     @staticmethod

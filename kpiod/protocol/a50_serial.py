@@ -111,36 +111,31 @@ def _altitude(value: float) -> float:
 def _wrz(args: list[str]) -> DvlVelocity:
     _fields("wrz", args, 11)
     vx, vy, vz, valid, altitude, fom, cov, tov, tot, time_ms, status = args
-    return DvlVelocity(
-        vx=_decimal("vx", vx),
-        vy=_decimal("vy", vy),
-        vz=_decimal("vz", vz),
-        valid=_flag("valid", valid),
-        altitude_m=_altitude(_decimal("altitude", altitude)),
-        fom=_decimal("fom", fom),
-        time_ms=_decimal("time", time_ms),
-        time_of_validity_us=_integer("time_of_validity", tov),
-        time_of_transmission_us=_integer("time_of_transmission", tot),
-        status=_integer("status", status),
-        water_track=False,
-        covariance=_covariance(cov),
-    )
+    return _velocity(vx, vy, vz, valid, _altitude(_decimal("altitude", altitude)), fom, cov, tov,
+                     tot, time_ms, status, water_track=False)
 
 
 def _wrs_velocity(args: list[str]) -> DvlVelocity:
     vx, vy, vz, valid, fom, cov, tov, tot, time_ms, status = args
+    return _velocity(vx, vy, vz, valid, math.nan, fom, cov, tov, tot, time_ms, status,
+                     water_track=True)
+
+
+def _velocity(vx, vy, vz, valid, altitude_m, fom, cov, tov, tot, time_ms, status, *,
+              water_track: bool) -> DvlVelocity:
+    """The fields wrz (bottom track) and wrs (water track) share, decoded."""
     return DvlVelocity(
         vx=_decimal("vx", vx),
         vy=_decimal("vy", vy),
         vz=_decimal("vz", vz),
         valid=_flag("valid", valid),
-        altitude_m=math.nan,
+        altitude_m=altitude_m,
         fom=_decimal("fom", fom),
         time_ms=_decimal("time", time_ms),
         time_of_validity_us=_integer("time_of_validity", tov),
         time_of_transmission_us=_integer("time_of_transmission", tot),
         status=_integer("status", status),
-        water_track=True,
+        water_track=water_track,
         covariance=_covariance(cov),
     )
 
