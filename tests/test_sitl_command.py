@@ -23,9 +23,22 @@ LAUNCH = ("import argparse, sys; from kpiod.commands import sitl; p = argparse.A
           "sitl.add_arguments(p); sys.exit(sitl.run(p.parse_args(sys.argv[1:])))")
 
 
-def read_line(stream) -> dict:
-    assert select.select([stream], [], [], 10.0)[0], "no line from kpiod sitl within 10 s"
-    return json.loads(stream.readline())
+class LineReader:
+    """JSON lines from a pipe, read from the raw fd with our own buffer: a buffered
+    `readline` may swallow two lines at once, after which `select` waits for a third."""
+
+    def __init__(self, stream) -> None:
+        self.fd = stream.fileno()
+        self.buffer = b""
+
+    def read(self) -> dict:
+        while b"\n" not in self.buffer:
+            assert select.select([self.fd], [], [], 10.0)[0], "no line from kpiod sitl within 10 s"
+            chunk = os.read(self.fd, 4096)
+            assert chunk, "kpiod sitl closed its stdout"
+            self.buffer += chunk
+        line, self.buffer = self.buffer.split(b"\n", 1)
+        return json.loads(line)
 
 
 @pytest.mark.slow
@@ -35,8 +48,9 @@ def test_kpiod_sitl_prints_its_ports_and_exits_0_on_sigterm_writing_the_ground_t
                              "--fault", "dvl_silence@0.5+1"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+    lines = LineReader(proc.stdout)
     try:
-        ports = read_line(proc.stdout)
+        ports = lines.read()
         assert set(ports) == {"a50", "mavlink", "topside", "serial"} and ports["serial"] is None
         client = MavClient(ports["mavlink"])
         client.send(client.codec.heartbeat())
@@ -46,8 +60,8 @@ def test_kpiod_sitl_prints_its_ports_and_exits_0_on_sigterm_writing_the_ground_t
                 and b.get_srcSystem() == 1][0] == 128  # --arm
         proc.stdin.write('{"fault": "disarm"}\n{"fault": "bogus"}\n')
         proc.stdin.flush()
-        assert read_line(proc.stdout) == {"ok": "disarm"}
-        assert "unknown fault" in read_line(proc.stdout)["error"]
+        assert lines.read() == {"ok": "disarm"}
+        assert "unknown fault" in lines.read()["error"]
         client.clear()
         client.until(lambda msgs: any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1
                                       and not m.base_mode & 128 for m in msgs))
