@@ -40,6 +40,7 @@ YAW_DEAD_ZONE = 40.0 / 400.0
 # factor columns of vehicle.MOTOR_FACTORS for (surge, sway, heave, yaw)
 _COLUMN = (4, 5, 3, 2)
 _FORCE_ROW = (0, 1, 2, 5)  # X, Y, Z, N rows of the allocation matrix
+_ROLL, _PITCH = 0, 1  # the attitude hold's factor columns (of the vertical group)
 
 
 def _interp(x: float, xs: list[float], ys: list[float]) -> float:
@@ -64,8 +65,22 @@ class RcActuator:
         self._thrust = [float(f) for f in self.t200.force_n]
         if len(self._thrust) != 201 or not np.allclose(np.diff(self.t200.pwm_us), 4.0):
             raise ValueError("the T200 table must be on the 1100–1900 µs grid in 4 µs steps")
+        t = self._thrust
+        self._thrust_step = [t[i + 1] - t[i] for i in range(200)] + [0.0]
+        """t[i + 1] − t[i] per grid cell (N); 0 past the last point, so output +1 needs no branch."""
         self._factors = [[float(v) for v in row] for row in MOTOR_FACTORS]
         self._alloc = [[float(v) for v in ALLOCATION[r]] for r in _FORCE_ROW]
+        # Sums over thrusters skip the zero entries of the allocation: a sum started at +0 is
+        # never −0, so adding a ±0 term never changes it — the result is the full sum's, bit for
+        # bit (thruster forces are finite).
+        self._force_terms = [[(i, w) for i, w in enumerate(row) if w != 0.0] for row in self._alloc]
+        self._axis_terms = [[(w, self._factors[i][_COLUMN[a]]) for i, w in self._force_terms[a]]
+                            for a in range(4)]
+        """Per axis, (allocation weight, stick factor) of each thruster the axis force sees."""
+        self._yfl_factors = [(f[2], f[4], f[5]) for f in self._factors[:4]]
+        """(yaw, forward, lateral) factors of the horizontal thrusters T1–T4."""
+        self._rpt_factors = [(f[0], f[1], f[3]) for f in self._factors[4:]]
+        """(roll, pitch, throttle) factors of the vertical thrusters T5–T8."""
         self.yaw_torque_max = self._single_axis_force(YAW, 1.0, physical=True)
         """N_max: the yaw moment of the horizontal group at full single-axis stick (N·m)."""
         grid = [i / 400.0 for i in range(0, 401)]
@@ -84,6 +99,13 @@ class RcActuator:
         self._h_pinv = [[float(v) for v in row] for row in np.linalg.pinv(th)]
         self._alloc_k = [float(v) for v in ALLOCATION[3]]
         self._alloc_m = [float(v) for v in ALLOCATION[4]]
+        vertical = self._factors[4:]
+        if any(abs(f[c]) != 1.0 for f in vertical for c in (_ROLL, _PITCH)):
+            raise ValueError("the attitude hold needs roll and pitch factors of ±1 on the verticals")
+        self._hold_terms = {c: (*row[4:], *(int(f[c] > 0.0) for f in vertical))
+                            for c, row in ((_ROLL, self._alloc_k), (_PITCH, self._alloc_m))}
+        """Per hold column: the moment arms of T5–T8, then per thruster 1 if its factor is +1
+        (it sees output o + p), 0 if −1 (o − p)."""
         self._sticks = np.zeros(4)
         self._trial = np.zeros(4)
         self._force = np.zeros(4)
@@ -93,18 +115,18 @@ class RcActuator:
     def _thruster_force(self, output: float) -> float:
         """T200 force (N) for a motor output: the table's 4 µs grid is uniform in the output
         (index 100·(1 + u)), so the lookup is arithmetic, not a search."""
-        x = 100.0 * (1.0 + min(max(output, -1.0), 1.0))
+        x = 100.0 * (1.0 + (-1.0 if output < -1.0 else 1.0 if output > 1.0 else output))
         i = int(x)
-        t = self._thrust
-        if i >= 200:
-            return t[200]
-        return t[i] + (t[i + 1] - t[i]) * (x - i)
+        return self._thrust[i] + self._thrust_step[i] * (x - i)
 
     def _single_axis_force(self, axis: int, s: float, physical: bool = False) -> float:
         if axis == YAW and self.mode == "stabilize" and not physical:
             return self.yaw_torque_max * self.yaw_demand(s)
-        col, row = _COLUMN[axis], self._alloc[axis]
-        return sum(row[i] * self._thruster_force(self._factors[i][col] * s) for i in range(8))
+        thrust = self._thruster_force
+        force = 0.0
+        for weight, factor in self._axis_terms[axis]:
+            force += weight * thrust(factor * s)
+        return force
 
     @staticmethod
     def yaw_demand(s: float) -> float:
@@ -125,25 +147,29 @@ class RcActuator:
         """
         fwd, lat, thr, yaw = (float(sticks[0]), float(sticks[1]), float(sticks[2]),
                               float(sticks[3]))
-        f = self._factors
+        thrust = self._thruster_force
         manual = self.mode == "manual"
         yfl_max = 1.0
-        for i in range(4):
-            g = abs(yaw * f[i][2] + fwd * f[i][4] + lat * f[i][5])
+        for fy, ff, fl in self._yfl_factors:
+            g = abs(yaw * fy + fwd * ff + lat * fl)
             yfl_max = g if g > yfl_max else yfl_max
         yaw_mix = yaw if manual else 0.0
         motor = self._motor
-        for i in range(4):
-            yfl = (yaw_mix * f[i][2] + fwd * f[i][4] + lat * f[i][5]) / yfl_max
-            motor[i] = self._thruster_force(yfl)
+        for i, (fy, ff, fl) in enumerate(self._yfl_factors):
+            motor[i] = thrust((yaw_mix * fy + fwd * ff + lat * fl) / yfl_max)
         roll, pitch = (0.0, 0.0) if manual else self._hold_outputs(motor, thr)
-        rpt = [roll * f[i][0] + pitch * f[i][1] + thr * f[i][3] for i in range(4, 8)]
-        rpt_max = max(1.0, max(abs(v) for v in rpt))
-        for i in range(4, 8):
-            motor[i] = self._thruster_force(rpt[i - 4] / rpt_max)
+        rpt = [roll * fr + pitch * fp + thr * ft for fr, fp, ft in self._rpt_factors]
+        rpt_max = 1.0
+        for v in rpt:
+            g = abs(v)
+            rpt_max = g if g > rpt_max else rpt_max
+        for i in range(4):
+            motor[4 + i] = thrust(rpt[i] / rpt_max)
         for k in range(3 if not manual else 4):
-            row = self._alloc[k]
-            out[k] = sum(row[i] * motor[i] for i in range(8))
+            force = 0.0
+            for i, weight in self._force_terms[k]:
+                force += weight * motor[i]
+            out[k] = force
         if not manual:
             out[YAW] = self.yaw_torque_max * self.yaw_demand(yaw) / yfl_max
         return out
@@ -157,26 +183,28 @@ class RcActuator:
         """Roll and pitch outputs of the vertical group that cancel the horizontal group's roll
         and pitch moments (N·m), each found by regula falsi on its own pattern (roll +,−,+,−; pitch
         −,−,+,+) around the throttle output: ArduSub's attitude loop at steady state."""
-        k_h = sum(self._alloc_k[i] * horizontal_forces[i] for i in range(4))
-        m_h = sum(self._alloc_m[i] * horizontal_forces[i] for i in range(4))
+        k_h = m_h = 0.0
+        for i in range(4):
+            k_h += self._alloc_k[i] * horizontal_forces[i]
+            m_h += self._alloc_m[i] * horizontal_forces[i]
         o = -thr  # vertical motors' throttle factor is −1
         outputs = []
-        for target, column, row in ((-k_h, 0, self._alloc_k), (-m_h, 1, self._alloc_m)):
+        for target, terms in ((-k_h, self._hold_terms[_ROLL]), (-m_h, self._hold_terms[_PITCH])):
             if abs(target) < 1e-9:  # nothing to hold: stay in the middle of the deadband
                 outputs.append(0.0)
                 continue
 
             # the moment is increasing and piecewise linear in p: Illinois regula falsi
             a, b = -1.0, 1.0
-            fa = self._hold_residual(a, o, row, column, target)
-            fb = self._hold_residual(b, o, row, column, target)
+            fa = self._hold_residual(a, o, terms, target)
+            fb = self._hold_residual(b, o, terms, target)
             if fa >= 0.0 or fb <= 0.0:  # beyond what the verticals can hold: saturate
                 outputs.append(a if fa >= 0.0 else b)
                 continue
             c = 0.0
             for _ in range(8):
                 c = b - fb * (b - a) / (fb - fa)
-                fc = self._hold_residual(c, o, row, column, target)
+                fc = self._hold_residual(c, o, terms, target)
                 if abs(fc) < 1e-3:
                     break
                 if fc * fb < 0.0:
@@ -187,12 +215,13 @@ class RcActuator:
             outputs.append(c)
         return outputs[0], outputs[1]
 
-    def _hold_residual(self, p: float, o: float, row: list[float], column: int,
-                       target: float) -> float:
+    def _hold_residual(self, p: float, o: float, terms: tuple, target: float) -> float:
         """The verticals' moment (N·m) for hold output p around throttle output o, minus the
-        moment to cancel."""
-        f = self._factors
-        return sum(row[i] * self._thruster_force(o + p * f[i][column]) for i in range(4, 8)) - target
+        moment to cancel: a vertical with factor ±1 sees output o ± p, so two T200 lookups serve
+        all four (summed in thruster order, from +0, as the full sum)."""
+        a5, a6, a7, a8, i5, i6, i7, i8 = terms
+        force = (self._thruster_force(o - p), self._thruster_force(o + p))
+        return 0.0 + a5 * force[i5] + a6 * force[i6] + a7 * force[i7] + a8 * force[i8] - target
 
     # --- inverse ---------------------------------------------------------------------------
     @staticmethod
