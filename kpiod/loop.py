@@ -17,7 +17,9 @@ SIGTERM / SIGINT set ``Rx.signal = "term"``; the loop keeps ticking until the co
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import functools
 import gc
 import math
 import os
@@ -248,25 +250,29 @@ class TimingWindow:
         return event
 
 
-def split_summary(summary: Mapping[str, float]) -> dict[int, dict[str, float]]:
-    """``core.summary`` (one flat map of floats) as the recording's three summary channels:
-    ``command`` the command requested, applied and sent (``u_req_*``, ``u_applied_*``,
-    ``stick_*``), ``controller`` its internals (``pred_*``, the prediction ŷ[k+τ]), ``state``
-    everything else (tick, safety state, flags, y and validity, reference). Empty ones are
-    left out."""
-    parts: dict[int, dict[str, float]] = {
-        Channel.STATE: {},
-        Channel.COMMAND: {},
-        Channel.CONTROLLER: {},
-    }
-    for key, value in summary.items():
+@functools.lru_cache(maxsize=8)
+def summary_channels(keys: tuple[str, ...]) -> tuple[tuple[int, tuple[str, ...]], ...]:
+    """Which keys of ``core.summary`` go to which summary channel: ``command`` the command
+    requested, applied and sent (``u_req_*``, ``u_applied_*``, ``stick_*``), ``controller`` its
+    internals (``pred_*``, the prediction ŷ[k+τ]), ``state`` everything else (tick, safety state,
+    flags, y and validity, reference); channels without keys are left out. Cached: the keys are
+    the same every tick."""
+    parts: dict[int, list[str]] = {Channel.STATE: [], Channel.COMMAND: [], Channel.CONTROLLER: []}
+    for key in keys:
         if key.startswith(_COMMAND_KEYS):
-            parts[Channel.COMMAND][key] = value
+            parts[Channel.COMMAND].append(key)
         elif key.startswith(_CONTROLLER_KEYS):
-            parts[Channel.CONTROLLER][key] = value
+            parts[Channel.CONTROLLER].append(key)
         else:
-            parts[Channel.STATE][key] = value
-    return {channel: payload for channel, payload in parts.items() if payload}
+            parts[Channel.STATE].append(key)
+    return tuple((channel, tuple(names)) for channel, names in parts.items() if names)
+
+
+def split_summary(summary: Mapping[str, float]) -> dict[int, dict[str, float]]:
+    """``core.summary`` (one flat map of floats) as the recording's summary channels
+    (`summary_channels`)."""
+    return {channel: {key: summary[key] for key in keys}
+            for channel, keys in summary_channels(tuple(summary))}
 
 
 # --- the shell -----------------------------------------------------------------------------------
@@ -307,7 +313,7 @@ class Shell:
         self._recorder = recorder
         self._signer = signer
         self._timing = TimingWindow(max(1, round(rate_hz)))
-        self._seq: dict[int, int] = {}
+        self._seq: dict[int, int] = collections.defaultdict(int)
         self._links_up = {link.status.name: link.status.up for link in links.all()}
         self._status_text = ""
         self.signal: str | None = None
@@ -396,34 +402,29 @@ class Shell:
                 else:
                     link.write(item)
 
-    def _put(self, slot: Slot, channel: int, payload: Any) -> None:
-        seq = self._seq.get(channel, 0)
-        self._seq[channel] = seq + 1
-        assert self._recorder is not None
-        self._recorder.put(encode_frame(slot.start_ns, slot.tick, channel, seq, payload))
-
     def _record(self, slot: Slot, rx: Any, tx: Any, events: list, compute_ns: int) -> None:
         """Everything the tick saw and did, stamped with its ``now_ns`` (docs/recording.md)."""
-        self._put(slot, Channel.TICK, {"late": slot.late, "signal": self.signal})
+        assert self._recorder is not None
+        items: list[tuple[int, Any]] = [(Channel.TICK, {"late": slot.late, "signal": self.signal})]
         for name in RX_SOURCES:
-            for chunk in getattr(rx, name):
-                self._put(slot, _RX_CHANNEL[name], chunk)
-        for frame in tx.autopilot:
-            self._put(slot, Channel.TX_AUTOPILOT, frame)
-        for can_id, data in tx.can:
-            self._put(slot, Channel.TX_CAN, can_payload(can_id, data))
-        for command in tx.dvl:
-            self._put(slot, Channel.TX_DVL, command)
-        for reply in tx.ctl:
-            self._put(slot, Channel.TX_CTL, reply)
+            channel = _RX_CHANNEL[name]
+            items += [(channel, chunk) for chunk in getattr(rx, name)]
+        items += [(Channel.TX_AUTOPILOT, frame) for frame in tx.autopilot]
+        items += [(Channel.TX_CAN, can_payload(can_id, data)) for can_id, data in tx.can]
+        items += [(Channel.TX_DVL, command) for command in tx.dvl]
+        items += [(Channel.TX_CTL, reply) for reply in tx.ctl]
         summary = getattr(self._core, "summary", None)
         if isinstance(summary, Mapping):
-            for channel, payload in split_summary(summary).items():
-                self._put(slot, channel, payload)
-        for event in events:
-            self._put(slot, Channel.EVENT, event)
-        self._put(slot, Channel.TIMING, {"late_ns": slot.late_ns, "compute_ns": compute_ns})
-        self._recorder.end_tick(slot.tick, slot.start_ns)
+            items += split_summary(summary).items()
+        items += [(Channel.EVENT, event) for event in events]
+        items.append((Channel.TIMING, {"late_ns": slot.late_ns, "compute_ns": compute_ns}))
+        put, frame, seq = self._recorder.put, encode_frame, self._seq
+        mono_ns, tick = slot.start_ns, slot.tick
+        for channel, payload in items:
+            n = seq[channel]
+            seq[channel] = n + 1
+            put(frame(mono_ns, tick, channel, n, payload))
+        self._recorder.end_tick(tick, mono_ns)
 
     def _watch_links(self, tick: int) -> None:
         for link in self.links.all():

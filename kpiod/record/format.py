@@ -253,13 +253,15 @@ class FrameEncoder:
         self._pack = msgpack.Packer(
             use_single_float=False, use_bin_type=True, default=_to_msgpack
         ).pack
+        self._head = FRAME_HEAD.pack
 
     def frame(self, mono_ns: int, tick: int, channel: int, seq: int, payload: Any) -> bytes:
         """One framed record: head (sync, length, CRC-32) and the msgpack body."""
         body = self._pack((mono_ns, tick, channel, seq, payload))
-        if len(body) > MAX_BODY_BYTES:
-            raise ValueError(f"frame body of {len(body)} bytes exceeds {MAX_BODY_BYTES}")
-        return FRAME_HEAD.pack(SYNC, len(body), zlib.crc32(body)) + body
+        length = len(body)
+        if length > MAX_BODY_BYTES:
+            raise ValueError(f"frame body of {length} bytes exceeds {MAX_BODY_BYTES}")
+        return self._head(SYNC, length, zlib.crc32(body)) + body
 
 
 encode_frame = FrameEncoder().frame

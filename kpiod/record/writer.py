@@ -1,21 +1,25 @@
 """The recording writer: the loop queues encoded frames, one writer thread appends them.
 
 The loop thread calls ``put(frame)`` (never blocks: a frame that finds the bounded queue full is
-dropped and counted) and ``end_tick(tick, mono_ns)`` once per tick, which wakes the writer
-thread; the thread drains the queue with ``os.write`` on an ``O_APPEND`` descriptor (one write
-per tick), ``fsync``s about once per ``fsync_interval_s``, rotates to a new segment (each with its
-own header, so each replays alone) when ``rotate_bytes`` would be exceeded, and writes a
-``dropout`` record (lost count, first and last tick) after the queue overflowed. The writer
-thread is the only code that touches the disk.
+dropped and counted) and ``end_tick(tick, mono_ns)`` once per tick, which hands the tick's frames
+to the writer thread as one batch on a ``queue.SimpleQueue`` — the loop and the thread share no
+lock, so the loop never waits for the thread (nor for the GIL convoy a shared lock would make).
+The thread drains every batch waiting with one ``os.write`` on an ``O_APPEND`` descriptor and
+then rests ``write_interval_s`` (20 ms, half a 25 Hz tick), so a loop that runs ticks back to
+back (a replay, a lockstep simulation) has its frames written in large chunks and the thread
+takes the GIL about 50 times a second, not once per tick. It ``fsync``s about once per
+``fsync_interval_s``, rotates to a new segment (each with its own header, so each replays alone)
+when ``rotate_bytes`` would be exceeded, and writes a ``dropout`` record (lost count, first and
+last tick) after the queue overflowed. The writer thread is the only code that touches the disk.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import queue
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
@@ -72,12 +76,24 @@ class _Dropout:
     mono_ns: int
 
 
+@dataclasses.dataclass(slots=True)
+class _Batch:
+    """What the loop hands the writer thread: frames, the drops booked with them, and for
+    ``flush`` / ``close`` the event to set once written / whether to stop."""
+
+    frames: list[bytes]
+    dropout: _Dropout | None = None
+    done: threading.Event | None = None
+    closing: bool = False
+
+
 class RecordingWriter:
     """Appends frames to ``path`` (a file, or a directory to create a file named by
     ``recording_name`` in). ``rotate_bytes=None`` never rotates; ``fsync_interval_s=None``
-    fsyncs only at rotation and close. ``write``, ``fsync`` and ``monotonic`` (s) are injectable
-    for tests. The constructor returns once the first segment's header is written, and raises
-    the error if it could not be."""
+    fsyncs only at rotation and close; after each write the thread rests ``write_interval_s``
+    (``flush`` and ``close`` wait at most that long for it). ``write``, ``fsync`` and
+    ``monotonic`` (s) are injectable for tests. The constructor returns once the first
+    segment's header is written, and raises the error if it could not be."""
 
     def __init__(
         self,
@@ -87,6 +103,7 @@ class RecordingWriter:
         queue_frames: int = 1024,
         rotate_bytes: int | None = None,
         fsync_interval_s: float | None = 1.0,
+        write_interval_s: float = 0.02,
         write: Callable[[int, memoryview], int] = os.write,
         fsync: Callable[[int], None] = os.fsync,
         monotonic: Callable[[], float] = time.monotonic,
@@ -100,23 +117,23 @@ class RecordingWriter:
         self._capacity = queue_frames
         self._rotate_bytes = rotate_bytes
         self._fsync_interval_s = fsync_interval_s
+        self._write_interval_s = write_interval_s
         self._write = write
         self._fsync = fsync
         self._monotonic = monotonic
-        self._queue: deque[bytes] = deque()
-        self._cond = threading.Condition()
+        self._batches: queue.SimpleQueue[_Batch] = queue.SimpleQueue()
         self._stats = WriterStats()
         self.segment_paths: list[Path] = []
         # loop thread only
+        self._frames: list[bytes] = []
         self._closed = False
         self._tick_drops = 0
+        self._dropout: _Dropout | None = None
         self._last_tick = -1
         self._last_mono_ns = header.mono_ns
-        # shared, under self._cond
-        self._dropout: _Dropout | None = None
-        self._requested = 0
-        self._completed = 0
-        self._closing = False
+        # written by the writer thread only, read by the loop: frames handed over minus this is
+        # what the queue holds
+        self._taken = 0
         self._stopped = False
         # writer thread only
         self._encoder = FrameEncoder()
@@ -139,47 +156,52 @@ class RecordingWriter:
 
     def put(self, frame: bytes) -> bool:
         """Queue one encoded frame; False (and counted) when the queue is full or closed."""
-        if self._closed or len(self._queue) >= self._capacity:
+        stats = self._stats
+        depth = stats.frames_queued - self._taken
+        if self._closed or depth >= self._capacity:
             self._tick_drops += 1
             return False
-        self._queue.append(frame)
-        self._stats.frames_queued += 1
+        self._frames.append(frame)
+        stats.frames_queued += 1
+        if depth >= stats.queue_high_water:
+            stats.queue_high_water = depth + 1
         return True
 
     def end_tick(self, tick: int, mono_ns: int) -> None:
         """Mark the end of loop tick ``tick`` (stamped ``mono_ns``): the writer thread writes
         everything queued so far."""
-        with self._cond:
-            self._fold_drops(tick, mono_ns)
-            self._requested += 1
-            self._cond.notify()
+        self._fold_drops(tick, mono_ns)
+        self._hand_over()
         self._last_tick = tick
         self._last_mono_ns = mono_ns
 
     def flush(self, timeout: float | None = None) -> bool:
         """Wait until everything queued so far is written (not fsynced); False on timeout."""
-        with self._cond:
-            self._requested += 1
-            target = self._requested
-            self._cond.notify()
-            self._cond.wait_for(lambda: self._completed >= target or self._stopped, timeout)
-            return self._completed >= target
+        done = threading.Event()
+        self._hand_over(done=done)
+        return done.wait(timeout)
 
     def close(self, timeout: float | None = None) -> bool:
         """Write what is queued (and a last dropout record), fsync, close the file and join
         the writer thread. Drops since the last ``end_tick`` are booked on the next tick.
         False if the thread did not finish within ``timeout``."""
         if not self._closed:
+            self._fold_drops(self._last_tick + 1, self._last_mono_ns)
+            self._hand_over(closing=True)
             self._closed = True
-            with self._cond:
-                self._fold_drops(self._last_tick + 1, self._last_mono_ns)
-                self._closing = True
-                self._cond.notify()
         self._thread.join(timeout)
         return not self._thread.is_alive()
 
+    def _hand_over(self, done: threading.Event | None = None, closing: bool = False) -> None:
+        if self._closed or self._stopped:
+            if done is not None:
+                done.set()
+            return
+        self._batches.put(_Batch(self._frames, self._dropout, done, closing))
+        self._frames, self._dropout = [], None
+
     def _fold_drops(self, tick: int, mono_ns: int) -> None:
-        """Book the frames dropped during ``tick`` into the pending dropout (holding _cond)."""
+        """Book the frames dropped during ``tick`` into the pending dropout."""
         if not self._tick_drops:
             return
         self._stats.frames_dropped += self._tick_drops
@@ -224,32 +246,39 @@ class RecordingWriter:
             self._serve()
         finally:
             os.close(self._fd)
-            with self._cond:
-                self._stopped = True
-                self._cond.notify_all()
+            self._stopped = True
+            while not self._batches.empty():  # nobody will write these: wake their waiters
+                batch = self._batches.get_nowait()
+                if batch.done is not None:
+                    batch.done.set()
 
     def _serve(self) -> None:
-        """Write a batch per tick boundary (or flush) until closed; fsync when due."""
+        """Write every batch waiting at once (one write), fsync when due, until closed."""
         while True:
-            with self._cond:
-                self._cond.wait_for(
-                    lambda: self._requested > self._completed or self._closing,
-                    self._seconds_to_fsync(),
-                )
-                target = self._requested
-                closing = self._closing
-                dropout, self._dropout = self._dropout, None
-            frames = [self._queue.popleft() for _ in range(len(self._queue))]
-            self._stats.queue_high_water = max(self._stats.queue_high_water, len(frames))
+            try:
+                batches = [self._batches.get(timeout=self._seconds_to_fsync())]
+            except queue.Empty:
+                self._fsync_if_due(force=False)
+                continue
+            while not self._batches.empty():
+                batches.append(self._batches.get_nowait())
+            frames: list[bytes] = []
+            dropout: _Dropout | None = None
+            for batch in batches:
+                frames += batch.frames
+                dropout = _merge(dropout, batch.dropout)
+            self._taken += len(frames)
             if dropout is not None:
                 frames.append(self._dropout_frame(dropout))
             self._append_frames(frames)
+            closing = any(batch.closing for batch in batches)
             self._fsync_if_due(force=closing)
-            with self._cond:
-                self._completed = target
-                self._cond.notify_all()
+            for batch in batches:
+                if batch.done is not None:
+                    batch.done.set()
             if closing:
                 return
+            time.sleep(self._write_interval_s)
 
     def _dropout_frame(self, dropout: _Dropout) -> bytes:
         payload = {
@@ -290,7 +319,12 @@ class RecordingWriter:
         self._last_fsync_s = self._monotonic()
 
     def _append_frames(self, frames: list[bytes]) -> None:
-        """Write frames in as few writes as rotation allows; a failed write is counted."""
+        """Write frames in as few writes as rotation allows (one, unless this batch rotates);
+        a failed write is counted."""
+        if self._rotate_bytes is None or \
+                self._segment_bytes + sum(map(len, frames)) <= self._rotate_bytes:
+            self._write_chunk(frames)
+            return
         chunk: list[bytes] = []
         chunk_bytes = 0
         for frame in frames:
@@ -365,3 +399,10 @@ class RecordingWriter:
         self._stats.fsyncs += 1
         self._dirty = False
         self._last_fsync_s = self._monotonic()
+
+
+def _merge(first: _Dropout | None, second: _Dropout | None) -> _Dropout | None:
+    """One dropout record for two consecutive episodes handed over in one write."""
+    if first is None or second is None:
+        return first or second
+    return _Dropout(first.lost + second.lost, first.first_tick, second.last_tick, second.mono_ns)
