@@ -100,6 +100,13 @@ SUMMARY_FIELDS = (
 """Keys of `Core.summary` (every value a float): state code (safety.STATE_CODE), flags 0/1,
 y / validity / prediction ŷ[k+τ] (m, rad, m/s, rad/s), reference, command requested and applied
 (N, N·m), sticks sent this tick ([−1, 1]; after the injected delay)."""
+_ESTIMATE_KEYS = tuple((f"y_{n}", f"valid_{n}", f"pred_{n}") for n in NAMES)
+_AXIS_KEYS = (("ref_x", "u_req_x", "u_applied_x", "stick_surge"),
+              ("ref_y", "u_req_y", "u_applied_y", "stick_sway"),
+              ("ref_z", "u_req_z", "u_applied_z", "stick_heave"),
+              ("ref_psi", "u_req_n", "u_applied_n", "stick_yaw"))
+"""Summary keys per component of y, and per axis (reference, command requested and applied,
+stick)."""
 
 
 class CoreBuildError(ValueError):
@@ -245,6 +252,8 @@ class Core:
         self._can_transfer_id = 0
         self._rc_sticks = np.zeros(4)
         self._rc_force = np.zeros(4)
+        self._rc_force_due = False
+        """The last RC_CHANNELS' sticks are newer than `_rc_force`."""
         self._nothing_valid = np.zeros(8, dtype=bool)
         self._surface = np.array([0.0, 0.0, -s.surface_thrust_n, 0.0])
         self._delay = ticks(config.delay.delay_s, rate)
@@ -398,7 +407,7 @@ class Core:
             return
         for i in range(4):
             self._rc_sticks[i] = stick_from_pwm(pwm[i])
-        self.actuator.force_from_sticks(self._rc_sticks, self._rc_force)
+        self._rc_force_due = True  # the forward model runs only when the force is used (_control)
         self._rc.feed(tick)
 
     def _topside(self, tick: int, kind: str, msg, source, events: list) -> None:
@@ -672,6 +681,9 @@ class Core:
             self.outputs[:] = 0.0
             self.saturated[:] = False
             if state not in ENGAGED and self._rc.fresh(tick):
+                if self._rc_force_due:
+                    self.actuator.force_from_sticks(self._rc_sticks, self._rc_force)
+                    self._rc_force_due = False
                 np.copyto(self.u_applied, self._rc_force)  # what the autopilot reports applied
             else:
                 self.u_applied[:] = 0.0
@@ -794,15 +806,12 @@ class Core:
         s["engaged"] = float(self.safety.engaged)
         s["armed"] = float(self.armed)
         s["late"] = float(late)
-        for i, name in enumerate(NAMES):
-            s["y_" + name] = float(est.y[i])
-            s["valid_" + name] = float(est.valid[i])
-            s["pred_" + name] = float(pred[i])
+        for i, (y, valid, prediction) in enumerate(_ESTIMATE_KEYS):
+            s[y] = float(est.y[i])
+            s[valid] = float(est.valid[i])
+            s[prediction] = float(pred[i])
         ref = self.setpoint.ref
-        for i, (a, b, c, d) in enumerate((("ref_x", "u_req_x", "u_applied_x", "stick_surge"),
-                                          ("ref_y", "u_req_y", "u_applied_y", "stick_sway"),
-                                          ("ref_z", "u_req_z", "u_applied_z", "stick_heave"),
-                                          ("ref_psi", "u_req_n", "u_applied_n", "stick_yaw"))):
+        for i, (a, b, c, d) in enumerate(_AXIS_KEYS):
             s[a] = float(ref[i])
             s[b] = float(self.u_req[i])
             s[c] = float(self.u_applied[i])

@@ -313,6 +313,8 @@ def build_core(
 
 def _same_bits(a: Any, b: Any) -> bool:
     """Equal, floats bit for bit (NaN payloads and the sign of zero included)."""
+    if type(a) is bytes:  # the usual item: a frame as sent
+        return type(b) is bytes and a == b
     if isinstance(a, float) and isinstance(b, float):
         return _FLOAT.pack(a) == _FLOAT.pack(b)
     if isinstance(a, dict) and isinstance(b, dict):
@@ -365,16 +367,26 @@ def _describe(channel: int, recorded: Any, produced: Any) -> str:
     return " → ".join(t if len(t) <= 120 else t[:117] + "..." for t in texts)
 
 
+def _matches(channel: int, recorded: Any, produced: Any, tolerance: float | None) -> bool:
+    if tolerance is None:
+        return _same_bits(recorded, produced)
+    return _close(_decoded(channel, recorded), _decoded(channel, produced), tolerance)
+
+
+def outputs_match(channel: int, recorded: list[Any], produced: list[Any],
+                  tolerance: float | None) -> bool:
+    """Whether ``produced`` matches ``recorded`` on ``channel`` (bit for bit, or within
+    ``tolerance``)."""
+    return len(recorded) == len(produced) and all(
+        _matches(channel, r, p, tolerance) for r, p in zip(recorded, produced, strict=True))
+
+
 def compare_outputs(channel: int, recorded: list[Any], produced: list[Any],
                     tolerance: float | None) -> str | None:
     """None when ``produced`` matches ``recorded`` on ``channel``, else what differs."""
-    if tolerance is None:
-        same = [_same_bits(r, p) for r, p in zip(recorded, produced, strict=False)]
-    else:
-        same = [_close(_decoded(channel, r), _decoded(channel, p), tolerance)
-                for r, p in zip(recorded, produced, strict=False)]
-    if all(same) and len(recorded) == len(produced):
+    if outputs_match(channel, recorded, produced, tolerance):
         return None
+    same = [_matches(channel, r, p, tolerance) for r, p in zip(recorded, produced, strict=False)]
     if all(same):
         return f"recorded {len(recorded)} items, replayed {len(produced)}"
     i = same.index(False)
@@ -539,12 +551,13 @@ def replay(
             produced = produced_outputs(core, tx)
             digest.add(produced)
             for channel in COMPARED:
-                detail = compare_outputs(channel, recorded.outputs[channel], produced[channel],
-                                         tolerance)
-                if detail is not None:
+                if not outputs_match(channel, recorded.outputs[channel], produced[channel],
+                                     tolerance):
                     result.differing_ticks += 1
-                    if not differences:
-                        differences.append(Difference(recorded.tick, _name(channel), detail))
+                    if not differences:  # only the first difference is described
+                        detail = compare_outputs(channel, recorded.outputs[channel],
+                                                 produced[channel], tolerance)
+                        differences.append(Difference(recorded.tick, _name(channel), str(detail)))
                     break
         result.elapsed_s = time.perf_counter() - started
         result.output_sha256 = digest.hexdigest()
