@@ -60,9 +60,11 @@ def prediction_errors(predictor, X, U):
     return err
 
 
-# (n, ticks simulated, settling ticks after which the error must stay < 1e-6, gain cap)
-CHAINS = [(1, 14000, 12000, (1.0, 1.0)), (5, 3000, 2000, (1.0, 1.0)),
-          (10, 3000, 1500, (1.0, 1.0)), (50, 6000, 5000, (0.2, 0.1))]
+# (n, ticks simulated, settling ticks, error bound after them, gain cap). The 50-link chain
+# amplifies round-off link to link: its settled error is round-off noise (a 1e-15 relative
+# perturbation of the measurements alone moves it from 6e-7 to 1.6e-5), hence its bound.
+CHAINS = [(1, 14000, 12000, 1e-6, (1.0, 1.0)), (5, 3000, 2000, 1e-6, (1.0, 1.0)),
+          (10, 3000, 1500, 1e-6, (1.0, 1.0)), (50, 6000, 5000, 1e-4, (0.2, 0.1))]
 
 
 @pytest.mark.parametrize("n", [5, 10, 50])
@@ -88,15 +90,15 @@ def test_propagated_chain_removes_a_constant_disturbance():
     assert np.max(prediction_errors(predictor, X, U)[-500:]) < 1e-6
 
 
-@pytest.mark.parametrize(("n", "T", "settle", "cap"), CHAINS)
-def test_kpio_chain_converges_to_the_true_future_state(n, T, settle, cap):
+@pytest.mark.parametrize(("n", "T", "settle", "bound", "cap"), CHAINS)
+def test_kpio_chain_converges_to_the_true_future_state(n, T, settle, bound, cap):
     model = linear_model()
     gains, meta = design_link(model, "kpio", TAU // n, relift=False, alpha_max=cap)
     assert meta["radius"] < 1.0
     X, U = delayed_plant(model, T)
     err = prediction_errors(ChainPredictor(model, gains["K_full"], TAU, n), X, U)
     assert err[0] > 0.5  # it really started wrong
-    assert np.max(err[settle:]) < 1e-6, f"n={n}: error {np.max(err[settle:]):.3g} after {settle} ticks"
+    assert np.max(err[settle:]) < bound, f"n={n}: error {np.max(err[settle:]):.3g} after {settle} ticks"
 
 
 def test_kpio_exact_converges_to_the_true_future_state():

@@ -77,7 +77,7 @@ class ChainPredictor:
         # states, one row per link
         self.links = LiftedBatch(model, n, relift)
         self.eta, self.psi = self.links.eta, self.links.psi
-        self.d = np.zeros((n, Q))
+        self.d = self.links.d  # zero and unused without the integral state
         self.y_links = np.zeros((n, Q))  # C_e wᵢ[k] = [η, ν] of each link
         self.history = RingBuffer(self.h + 1, (n, Q))  # C_e wᵢ over ticks k−h … k
         propagated = innovation == "propagated"
@@ -89,7 +89,6 @@ class ChainPredictor:
         self._ref_lags = [np.array([(n - i) * self.h - j for i in range(n)], dtype=np.intp)
                           for j in range(self.h)] if propagated else []
         self._ref_y = np.zeros((n, Q))
-        self._ref_u = np.zeros((n, 4))
         # scratch
         self._y = np.zeros(Q)
         self._mask = np.ones(Q)
@@ -97,14 +96,12 @@ class ChainPredictor:
         self._innov3 = self._innov[:, :, None]
         self._corr3 = np.zeros((n, self.n_e, 1))
         self._corr = self._corr3[:, :, 0]
-        self._rot_conj = np.zeros((n, 1), dtype=np.complex128)
-        self._innov_xy = self._innov[:, 0:2].view(np.complex128)
+        self._rot_conj = np.zeros(n, dtype=np.complex128)
+        self._innov_xy = self._innov[:, 0:2].view(np.complex128)[:, 0]
         self._innov_yaw = self._innov[:, 3]
-        self._corr_xy = self._corr[:, 0:2].view(np.complex128)
-        self._corr_dxy = self._corr[:, self.N:self.N + 2].view(np.complex128) if integral else None
-        self._corr_z = self._corr[:, 0:self.N]
-        self._corr_d = self._corr[:, self.N:]
-        self._u = np.zeros((n, 4))
+        self._corr_xy = self._corr[:, 0:2].view(np.complex128)[:, 0]
+        self._corr_dxy = self._corr[:, self.N:self.N + 2].view(np.complex128)[:, 0] if integral else None
+        self._link_correction = self.links.correction[:, 0:self.n_e]
         self._lift1 = np.zeros(nv)
         self.prediction = self.y_links[n - 1]
         """ŷ[k+τ] = C_c z_n[k] (a view, updated in place)."""
@@ -129,7 +126,7 @@ class ChainPredictor:
     # --- the update k → k+1 (eq. 20) ----------------------------------------------------------
     def advance(self, u_applied) -> None:
         self.commands.push(u_applied)
-        self.commands.gather(self._lags, out=self._u)
+        self.commands.gather(self._lags, out=self.links.commands)
         innov = self._innov
         if self.innovation == "delayed":
             past = self.history.ago(self.h)  # C_e wᵢ[k−h]
@@ -147,10 +144,8 @@ class ChainPredictor:
         np.multiply(self._corr_xy, rot, out=self._corr_xy)  # T(ψ): back to world
         if self.integral:
             np.multiply(self._corr_dxy, rot, out=self._corr_dxy)
-            self.links.step(self._u, self.d, self._corr_z)
-            self.d -= self._corr_d
-        else:
-            self.links.step(self._u, None, self._corr_z)
+        np.copyto(self._link_correction, self._corr)
+        self.links.step()
         self._refresh_outputs()
         self.history.push(self.y_links)
 
@@ -163,11 +158,12 @@ class ChainPredictor:
         ref.psi[0] = self._lift1
         ref.eta[1:] = self.eta[:-1]
         ref.psi[1:] = self.psi[:-1]
-        d = self.d if self.integral else None
+        if self.integral:
+            np.copyto(ref.d, self.d)
         for lags in self._ref_lags:
-            self.commands.gather(lags, out=self._ref_u)
+            self.commands.gather(lags, out=ref.commands)
             ref.heading()
-            ref.step(self._ref_u, d)
+            ref.step()
         ref.outputs(self._ref_y)
 
     # --- helpers ------------------------------------------------------------------------------

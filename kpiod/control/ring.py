@@ -41,5 +41,4 @@ class RingBuffer:
         if self._idx.shape != lags.shape:
             self._idx = np.zeros(lags.shape, dtype=np.intp)
         np.subtract(self.head, lags, out=self._idx)
-        np.mod(self._idx, self.depth, out=self._idx)
-        return np.take(self.data, self._idx, axis=0, out=out)
+        return np.take(self.data, self._idx, axis=0, out=out, mode="wrap")  # wrap: index mod depth

@@ -12,8 +12,8 @@ centres by seeded k-means++ followed by 20 Lloyd iterations on ν_s (on at most 
 spaced samples); σ = width_scale × the median pairwise distance between centres (one centre:
 the median distance of the samples to it).
 
-`lift`, `lift_batch` and `jacobian` allocate no numpy memory after construction: they work in
-scratch arrays sized at construction and write into the caller's `out`.
+`lift`, `lift_batch`, a `plan`'s `run` and `jacobian` allocate no numpy memory after
+construction: they work in scratch arrays sized at construction and write into the caller's `out`.
 """
 
 from __future__ import annotations
@@ -88,12 +88,6 @@ class Observables:
         self._rbf_slice = slice(NU_SIZE + self.n_hydro, self.size)
         terms = [HYDRO_TERMS[h] for h in self.hydro]
         self._terms = terms
-        # h_i = g_a · s_b: both factors gathered from t = [ν_s, |ν_s|] in one take,
-        # g at column a (+4 when the term is absolute), s_b at column b
-        self._gather = np.array(
-            [a + NU_SIZE * absolute for a, _, absolute in terms] + [b for _, b, _ in terms],
-            dtype=np.intp,
-        )
         self._inv_two_sigma2 = 0.0 if self.sigma is None else 1.0 / (2.0 * self.sigma**2)
         # −‖s − c‖²/(2σ²) = z · m_c with z = [s, ‖s‖², 1], m_c = [c/σ², −1/(2σ²), −‖c‖²/(2σ²)]
         k = self._inv_two_sigma2
@@ -103,8 +97,13 @@ class Observables:
         )
 
         rows = _BATCH_ROWS
-        self._z = np.ones((rows, NU_SIZE + 2))  # [ν_s, ‖ν_s‖², 1]
-        self._t = np.empty((rows, 2 * NU_SIZE))  # [ν_s, |ν_s|]
+        # one work row per sample: w = [ν_s, ‖ν_s‖², 1, |ν_s|]; z = w[:6] feeds the RBF map, the
+        # hydro factors are gathered from w (s_b at column b, |s_a| at column 6 + a)
+        self._w = np.ones((rows, 2 * NU_SIZE + 2))
+        self._gather = np.array(
+            [a + (NU_SIZE + 2) * absolute for a, _, absolute in terms] + [b for _, b, _ in terms],
+            dtype=np.intp,
+        )
         self._gb = np.empty((rows, 2 * self.n_hydro))  # [g, s_b]
         self._sq = np.empty((rows, NU_SIZE))
         self._e = np.empty((rows, self.n_rbf))  # −‖ν_s − c‖²/(2σ²)
@@ -154,26 +153,57 @@ class Observables:
             self._lift_rows(nu[start:stop], out[start:stop])
         return out
 
+    def plan(self, nu: np.ndarray, out: np.ndarray) -> LiftPlan:
+        """ψᵛ of these arrays, nu (n ≤ 256, 4) → out (n, size), with every view made once."""
+        if len(nu) > _BATCH_ROWS:
+            raise ValueError(f"a lift plan covers at most {_BATCH_ROWS} rows, got {len(nu)}")
+        return LiftPlan(self, self._views(nu, out))
+
     def _lift_rows(self, nu: np.ndarray, out: np.ndarray) -> None:
-        n = len(nu)
-        z = self._z[:n]
-        s = z[:, :NU_SIZE]
-        out[:, :NU_SIZE] = nu
+        self._evaluate(*self._views(nu, out))
+
+    def _views(self, nu: np.ndarray, out: np.ndarray) -> tuple:
+        """The views `_evaluate` works on, for n = len(nu) rows."""
+        n, H, w = len(nu), self.n_hydro, self._w[:len(nu)]
+        gb = self._gb[:n]
+        return (nu, out[:, :NU_SIZE], w[:, :NU_SIZE], w[:, NU_SIZE + 2:], w, gb, gb[:, :H], gb[:, H:],
+                out[:, self._hydro_slice], self._sq[:n], w[:, NU_SIZE], w[:, :NU_SIZE + 2],
+                self._e[:n], out[:, self._rbf_slice])
+
+    def _evaluate(self, nu, out_nu, s, s_abs, w, gb, g, s_b, out_hydro, sq, sq_sum, z, e, out_rbf):
+        np.copyto(out_nu, nu)
         np.subtract(nu, self.mean, out=s)
         np.divide(s, self.std, out=s)
         if self.n_hydro:
-            t, gb, H = self._t[:n], self._gb[:n], self.n_hydro
-            t[:, :NU_SIZE] = s
-            np.abs(s, out=t[:, NU_SIZE:])
-            t.take(self._gather, axis=1, out=gb, mode="clip")
-            np.multiply(gb[:, :H], gb[:, H:], out=out[:, self._hydro_slice])
+            np.abs(s, out=s_abs)
+            w.take(self._gather, axis=1, out=gb, mode="clip")
+            np.multiply(g, s_b, out=out_hydro)
         if self.n_rbf:
-            sq, e = self._sq[:n], self._e[:n]
             np.multiply(s, s, out=sq)
-            np.matmul(sq, self._ones, out=z[:, NU_SIZE])
+            np.matmul(sq, self._ones, out=sq_sum)
             np.matmul(z, self._rbf_map, out=e)
             np.minimum(e, 0.0, out=e)  # round-off guard: ‖s − c‖² ≥ 0
-            np.exp(e, out=out[:, self._rbf_slice])
+            np.exp(e, out=e)  # in place, then copied: exp into strided rows would buffer
+            np.copyto(out_rbf, e)
+
+    def product_form(self) -> tuple[np.ndarray, np.ndarray]:
+        """ψᵛ's non-linear entries by one gather and one product (a rollout's re-lift):
+
+            t = [ν_s, |ν_s|] (8,),   q = t[i] ⊙ t[j] = [h_1 … h_H, ν_s²] (H + 4,)
+            −‖ν_s − c_m‖² / (2σ²) = [ν_s, q, 1] · R[:, m],   φ = exp(min(·, 0))
+
+        Returns (i ‖ j as one index array (2(H + 4),), R (4 + H + 4 + 1, M)). Equal to `lift`
+        up to round-off: the squares are summed inside the product with R."""
+        squares = [(a, a, False) for a in range(NU_SIZE)]
+        pairs = self._terms + squares
+        index = np.array([a + NU_SIZE * absolute for a, _, absolute in pairs]
+                         + [b for _, b, _ in pairs], dtype=np.intp)
+        k = self._inv_two_sigma2
+        R = np.zeros((NU_SIZE + len(pairs) + 1, self.n_rbf))
+        R[:NU_SIZE] = 2.0 * k * self.centres.T
+        R[NU_SIZE + self.n_hydro:NU_SIZE + len(pairs)] = -k
+        R[-1] = -k * np.sum(self.centres**2, axis=1)
+        return index, R
 
     def jacobian(self, nu: np.ndarray, out: np.ndarray) -> np.ndarray:
         """∂ψᵛ/∂ν at ν (4,) into out (size, 4), analytic."""
@@ -230,6 +260,21 @@ class Observables:
     def names(self) -> list[str]:
         """Entry names of ψᵛ, e.g. ['u', 'v', 'w', 'r', '|u|u', 'rbf0', …]."""
         return ["u", "v", "w", "r", *self.hydro, *(f"rbf{j}" for j in range(self.n_rbf))]
+
+
+class LiftPlan:
+    """A lift bound to fixed input and output arrays (`Observables.plan`): `run()` evaluates
+    ψᵛ exactly as `lift_batch` does, without making views (a predictor re-lifts the same rows
+    every tick). Shares the observables' scratch: one plan runs at a time."""
+
+    __slots__ = ("_evaluate", "_views")
+
+    def __init__(self, observables: Observables, views: tuple):
+        self._evaluate = observables._evaluate
+        self._views = views
+
+    def run(self) -> None:
+        self._evaluate(*self._views)
 
 
 def kmeans_pp(points: np.ndarray, k: int, seed: int) -> np.ndarray:
