@@ -17,7 +17,6 @@ SIGTERM / SIGINT set ``Rx.signal = "term"``; the loop keeps ticking until the co
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import functools
 import gc
@@ -38,7 +37,7 @@ from kpiod.io.links import RX_SOURCES, LinkPlan, Links, plan_links
 from kpiod.io.realtime import configure_realtime, freeze_heap, thaw_heap
 from kpiod.io.signing import FrameSigner, SigningKeyError, load_signing_key
 from kpiod.io.status import NS_PER_S, MonotonicNs, Transport
-from kpiod.record.format import Channel, can_payload, encode_frame
+from kpiod.record.format import Channel, can_payload, encode_tick_frames
 from kpiod.record.writer import RecordingWriter
 from kpiod.sdnotify import SdNotifier
 
@@ -275,6 +274,14 @@ def split_summary(summary: Mapping[str, float]) -> dict[int, dict[str, float]]:
             for channel, keys in summary_channels(tuple(summary))}
 
 
+def summary_part(summary: Mapping[str, float], channel: int) -> dict[str, float]:
+    """The payload of one summary channel of ``split_summary`` ({} when it has no keys)."""
+    for part, keys in summary_channels(tuple(summary)):
+        if part == channel:
+            return {key: summary[key] for key in keys}
+    return {}
+
+
 # --- the shell -----------------------------------------------------------------------------------
 
 
@@ -313,7 +320,7 @@ class Shell:
         self._recorder = recorder
         self._signer = signer
         self._timing = TimingWindow(max(1, round(rate_hz)))
-        self._seq: dict[int, int] = collections.defaultdict(int)
+        self._seq: dict[int, int] = {}
         self._links_up = {link.status.name: link.status.up for link in links.all()}
         self._status_text = ""
         self.signal: str | None = None
@@ -418,13 +425,8 @@ class Shell:
             items += split_summary(summary).items()
         items += [(Channel.EVENT, event) for event in events]
         items.append((Channel.TIMING, {"late_ns": slot.late_ns, "compute_ns": compute_ns}))
-        put, frame, seq = self._recorder.put, encode_frame, self._seq
-        mono_ns, tick = slot.start_ns, slot.tick
-        for channel, payload in items:
-            n = seq[channel]
-            seq[channel] = n + 1
-            put(frame(mono_ns, tick, channel, n, payload))
-        self._recorder.end_tick(tick, mono_ns)
+        self._recorder.put_tick(encode_tick_frames(slot.start_ns, slot.tick, items, self._seq))
+        self._recorder.end_tick(slot.tick, slot.start_ns)
 
     def _watch_links(self, tick: int) -> None:
         for link in self.links.all():

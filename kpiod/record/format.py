@@ -263,9 +263,29 @@ class FrameEncoder:
             raise ValueError(f"frame body of {length} bytes exceeds {MAX_BODY_BYTES}")
         return self._head(SYNC, length, zlib.crc32(body)) + body
 
+    def tick_frames(self, mono_ns: int, tick: int, items: list[tuple[int, Any]],
+                    seq: dict[int, int]) -> list[bytes]:
+        """The framed records of one loop tick: ``items`` (channel, payload) in order, all
+        stamped ``mono_ns`` and ``tick``, each numbered by ``seq`` (per-channel next sequence
+        number, advanced here). The same bytes as ``frame`` per item, in one call."""
+        pack, head, crc32 = self._pack, self._head, zlib.crc32
+        frames = []
+        for channel, payload in items:
+            n = seq.get(channel, 0)
+            seq[channel] = n + 1
+            body = pack((mono_ns, tick, channel, n, payload))
+            length = len(body)
+            if length > MAX_BODY_BYTES:
+                raise ValueError(f"frame body of {length} bytes exceeds {MAX_BODY_BYTES}")
+            frames.append(head(SYNC, length, crc32(body)) + body)
+        return frames
 
-encode_frame = FrameEncoder().frame
+
+_LOOP_ENCODER = FrameEncoder()
+encode_frame = _LOOP_ENCODER.frame
 """The loop thread's encoder: ``encode_frame(mono_ns, tick, channel, seq, payload) -> bytes``."""
+encode_tick_frames = _LOOP_ENCODER.tick_frames
+"""The loop thread's encoder, a tick at once: ``encode_tick_frames(mono_ns, tick, items, seq)``."""
 
 
 def encode_header(header: RecordingHeader) -> bytes:

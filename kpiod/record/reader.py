@@ -16,7 +16,7 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from kpiod.record.format import (
     FRAME_HEAD,
@@ -32,10 +32,10 @@ from kpiod.record.format import (
 )
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
+class Frame(NamedTuple):
     """One record: loop stamp ``mono_ns`` (CLOCK_MONOTONIC ns), ``tick``, ``channel`` id,
-    per-channel ``seq``, decoded ``payload`` and the byte ``offset`` of its sync in the file."""
+    per-channel ``seq``, decoded ``payload`` and the byte ``offset`` of its sync in the file
+    (a named tuple: immutable, and cheap to make once per frame)."""
 
     mono_ns: int
     tick: int
@@ -115,13 +115,12 @@ class RecordingReader:
             fields = unpack_body(body)
         except (ValueError, TypeError):
             return "corrupt"
-        if not (
-            isinstance(fields, list)
-            and len(fields) == 5
-            and all(type(v) is int for v in fields[:4])
-        ):
+        if type(fields) is not list or len(fields) != 5:
             return "corrupt"
         mono_ns, tick, channel, seq, payload = fields
+        if not (type(mono_ns) is int and type(tick) is int and type(channel) is int
+                and type(seq) is int):
+            return "corrupt"
         return Frame(mono_ns, tick, channel, seq, payload, pos), end
 
     def _next_frame(self, pos: int) -> tuple[Frame, int] | None:

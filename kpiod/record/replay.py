@@ -48,7 +48,7 @@ import numpy as np
 
 from kpiod.config import Config, ConfigError, model_path, parse_config
 from kpiod.core import Core, CoreBuildError, Rx
-from kpiod.loop import split_summary
+from kpiod.loop import summary_part
 from kpiod.model.modelfile import ModelFile, ModelFileError, load_model
 from kpiod.protocol.mavlink import MavlinkCodec
 from kpiod.record.format import CHANNEL_NAMES, RX_CHANNELS, Channel, RecordingHeader, can_payload
@@ -311,12 +311,25 @@ def build_core(
 # --- comparing ------------------------------------------------------------------------------------
 
 
+_pack_float64 = msgpack.Packer(use_single_float=False, use_bin_type=True).pack
+
+
+def _same_msgpack(a: Any, b: Any) -> bool:
+    """Both pack to the same msgpack (every float as its 64 bits, bytes and text apart)."""
+    try:
+        return _pack_float64(a) == _pack_float64(b)
+    except (TypeError, ValueError, OverflowError):  # something msgpack cannot pack
+        return False
+
+
 def _same_bits(a: Any, b: Any) -> bool:
     """Equal, floats bit for bit (NaN payloads and the sign of zero included)."""
     if type(a) is bytes:  # the usual item: a frame as sent
         return type(b) is bytes and a == b
     if isinstance(a, float) and isinstance(b, float):
         return _FLOAT.pack(a) == _FLOAT.pack(b)
+    if isinstance(a, dict | list) and _same_msgpack(a, b):
+        return True  # the fast path: the same values in the same order
     if isinstance(a, dict) and isinstance(b, dict):
         return a.keys() == b.keys() and all(_same_bits(a[k], b[k]) for k in a)
     if isinstance(a, list | tuple) and isinstance(b, list | tuple):
@@ -401,7 +414,7 @@ def produced_outputs(core: Core, tx: Any) -> dict[int, list[Any]]:
         Channel.TX_CAN: [can_payload(can_id, data) for can_id, data in tx.can],
         Channel.TX_DVL: tx.dvl,
         Channel.TX_CTL: tx.ctl,
-        Channel.COMMAND: [split_summary(core.summary)[Channel.COMMAND]],
+        Channel.COMMAND: [summary_part(core.summary, Channel.COMMAND)],
     }
 
 

@@ -156,16 +156,22 @@ class RecordingWriter:
 
     def put(self, frame: bytes) -> bool:
         """Queue one encoded frame; False (and counted) when the queue is full or closed."""
+        return self.put_tick([frame]) == 1
+
+    def put_tick(self, frames: list[bytes]) -> int:
+        """Queue a tick's encoded frames in order; those that find the queue full (or the writer
+        closed) are dropped and counted. Returns how many were queued."""
         stats = self._stats
         depth = stats.frames_queued - self._taken
-        if self._closed or depth >= self._capacity:
-            self._tick_drops += 1
-            return False
-        self._frames.append(frame)
-        stats.frames_queued += 1
-        if depth >= stats.queue_high_water:
-            stats.queue_high_water = depth + 1
-        return True
+        room = 0 if self._closed else max(0, self._capacity - depth)
+        accepted = frames if len(frames) <= room else frames[:room]
+        self._tick_drops += len(frames) - len(accepted)
+        if accepted:
+            self._frames += accepted
+            stats.frames_queued += len(accepted)
+            if depth + len(accepted) > stats.queue_high_water:
+                stats.queue_high_water = depth + len(accepted)
+        return len(accepted)
 
     def end_tick(self, tick: int, mono_ns: int) -> None:
         """Mark the end of loop tick ``tick`` (stamped ``mono_ns``): the writer thread writes
