@@ -16,7 +16,6 @@ import os
 
 os.environ["MAVLINK20"] = "1"
 
-import binascii  # noqa: E402
 import re  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
@@ -25,29 +24,6 @@ from enum import IntEnum  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
 MavlinkMessage = mavlink2.MAVLink_message
-
-# --- the frame checksum in C ------------------------------------------------------------------
-
-_REVERSED_BITS = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
-"""Each byte with its bit order reversed."""
-
-
-def _reverse16(value: int) -> int:
-    return _REVERSED_BITS[value & 0xFF] << 8 | _REVERSED_BITS[value >> 8]
-
-
-def mcrf4xx(data: bytes | bytearray, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX, MAVLink's "X.25" frame checksum, continued from ``crc``. It is the
-    reflected form of CRC-16/CCITT (polynomial 0x1021), which `binascii.crc_hqx` computes in C
-    unreflected: reflect the input bytes and the start value, and the result back."""
-    return _reverse16(binascii.crc_hqx(bytes(data).translate(_REVERSED_BITS), _reverse16(crc)))
-
-
-if mavlink2.mcrf4xx is None:
-    # pymavlink checks every frame with a per-byte Python loop unless the optional `fastcrc`
-    # package gave it a C checksum (its `mcrf4xx` hook, the same signature): give it this one.
-    mavlink2.mcrf4xx = mcrf4xx
-    mavlink2.x25crc = mavlink2._x25crc_fast
 
 # --- identities and modes (notes/ardusub.md §4, §7, §8) -----------------------------------------
 
