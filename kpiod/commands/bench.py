@@ -4,7 +4,10 @@ Step time p50/p99/max (µs) of `Controller.step` + `commit` for each controller,
 chains at n ∈ {1, 2, 5, 10, 25, 50} with τ = 50 ticks, at the paper's sizes (N = 10: 2 RBFs,
 q = 8, m = 4); numpy bytes allocated per step (tracemalloc's numpy domain); the EDMD fit time on
 88,000 samples; and, in the same run, a naive reference chain (one matvec per link, fresh arrays
-each step) with the ratio. Timings are wall-clock on a shared machine: compare ratios within a run.
+each step) with the ratio. The paper-sized chains use the delayed innovation (eq. 20 as written:
+the issue's targets are stated for them); `shipped_step_us` times what the daemon runs — each
+controller built by `build_controller` from the packaged model (kpio and kpo: the propagated
+innovation, n = 10, h = 5). Timings are wall-clock on a shared machine: compare within a run.
 """
 
 from __future__ import annotations
@@ -64,6 +67,18 @@ def controllers(model, tau=TAU):
                                               Cascade(CascadeGains(), DT_S), tau, 1)))
     cases.append(("pid", 1, Controller("pid", MeasuredState(), Cascade(CascadeGains(), DT_S), tau, 1)))
     return cases
+
+
+def shipped_controllers(tau_s: float = TAU * DT_S):
+    """(label, Controller) for what the daemon runs: the packaged model, its stored designs."""
+    from kpiod.config import PACKAGED_MODEL
+    from kpiod.control.cascade import CascadeGains
+    from kpiod.control.controller import build_controller
+    from kpiod.model.modelfile import load_model
+
+    model_file = load_model(PACKAGED_MODEL)
+    return [(name, build_controller(name, model_file, CascadeGains(), tau_s))
+            for name in ("kpio", "kpo", "kpio-exact")]
 
 
 def drive(controller, steps: int, record=None) -> None:
@@ -140,7 +155,8 @@ def run(args) -> int:
     from kpiod.model.fit import bench_fit_88k
 
     model = paper_sized_model()
-    result = {"step_us": {}, "naive_step_us": {}, "numpy_bytes_per_step": {}, "ratio_naive_over_kpio": {}}
+    result = {"step_us": {}, "shipped_step_us": {}, "naive_step_us": {}, "numpy_bytes_per_step": {},
+              "ratio_naive_over_kpio": {}}
     times = np.zeros(args.steps, dtype=np.int64)
     for name, n, ctl in controllers(model):
         drive(ctl, 200)
@@ -149,6 +165,10 @@ def run(args) -> int:
         if name in ("kpio", "kpo") and n not in (10,):
             continue
         result["numpy_bytes_per_step"][name] = numpy_bytes_per_step(ctl, 2000)[0]
+    for name, ctl in shipped_controllers():
+        drive(ctl, 200)
+        drive(ctl, args.steps, times)
+        result["shipped_step_us"][name] = percentiles(times)
     y, u = np.zeros(8), np.zeros(4)
     for n in N_VALUES:
         naive = NaiveChain(model, n)
@@ -166,6 +186,8 @@ def run(args) -> int:
         for name, by_n in result["step_us"].items():
             for n, p in by_n.items():
                 print(f"{name:<11} n={n:<3} p50 {p['p50']:8.1f} µs  p99 {p['p99']:8.1f}  max {p['max']:8.1f}")
+        for name, p in result["shipped_step_us"].items():
+            print(f"{name:<11} shipped p50 {p['p50']:8.1f} µs  p99 {p['p99']:8.1f}  max {p['max']:8.1f}")
         for n, p in result["naive_step_us"].items():
             ratio = result["ratio_naive_over_kpio"][n]
             print(f"naive chain n={n:<3} p50 {p['p50']:8.1f} µs  ({ratio:.1f}× kpio)")

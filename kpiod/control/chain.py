@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from kpiod.control.angles import wrap_array
-from kpiod.control.batch import LiftedBatch
+from kpiod.control.batch import LiftedBatch, LinearRollout, ReliftedRollout
 from kpiod.control.ring import RingBuffer
 
 Q = 8
@@ -74,6 +74,7 @@ class ChainPredictor:
                              f"got {gain.shape}")
         self.K = np.ascontiguousarray(gain)
         self.dt = float(model.dt_s)
+        self._y = np.zeros(Q)  # the tick's measurement
         # states, one row per link
         self.links = LiftedBatch(model, n, relift)
         self.eta, self.psi = self.links.eta, self.links.psi
@@ -84,13 +85,19 @@ class ChainPredictor:
         self.commands = RingBuffer(self.tau + 1 if propagated else self.tau - self.h + 1, (4,))
         self._lags = np.array([(n - 1 - i) * self.h for i in range(n)], dtype=np.intp)
         # propagated references: row i is link i−1's state (row 0 the measurement), rolled h
-        # steps; step j of row i uses u[k − (n−i)h + j] (lag (n−i)h − j from the newest u[k])
-        self.references = LiftedBatch(model, n, relift) if propagated else None
-        self._ref_lags = [np.array([(n - i) * self.h - j for i in range(n)], dtype=np.intp)
-                          for j in range(self.h)] if propagated else []
+        # steps (velocity recursion, then the pose sum: `control/batch.py` Rollout); step j of
+        # row i uses u[k − (n−i)h + j] (lag (n−i)h − j from the newest u[k])
+        self.references = None
+        if propagated:
+            self.references = (ReliftedRollout(model, self.h, n, lift_with_d=True) if relift
+                               else LinearRollout(model, self.h, n))
+        self._ref_lags = np.array([[(n - i) * self.h - j for i in range(n)] for j in range(self.h)],
+                                  dtype=np.intp).reshape(self.h, n)
+        self._ref_eta0 = np.zeros((n, 4))
+        self._ref_psi0 = np.zeros((n, nv))
+        self._measured_lift = obs.plan(self._y[np.newaxis, 4:8], self._ref_psi0[0:1])
         self._ref_y = np.zeros((n, Q))
         # scratch
-        self._y = np.zeros(Q)
         self._mask = np.ones(Q)
         self._innov = np.zeros((n, Q))
         self._innov3 = self._innov[:, :, None]
@@ -153,18 +160,14 @@ class ChainPredictor:
         """Each link's reference: link i−1's current state (the measurement for link 1) rolled
         h model steps over the commands acting in between, with link i's own d."""
         ref = self.references
-        ref.eta[0] = self._y[0:4]
-        self.model.observables.lift(self._y[4:8], out=self._lift1)
-        ref.psi[0] = self._lift1
-        ref.eta[1:] = self.eta[:-1]
-        ref.psi[1:] = self.psi[:-1]
-        if self.integral:
-            np.copyto(ref.d, self.d)
-        for lags in self._ref_lags:
-            self.commands.gather(lags, out=ref.commands)
-            ref.heading()
-            ref.step()
-        ref.outputs(self._ref_y)
+        self._ref_eta0[0] = self._y[0:4]
+        self._ref_eta0[1:] = self.eta[:-1]
+        self._measured_lift.run()  # ψᵛ(ν) of the measurement into row 0
+        self._ref_psi0[1:] = self.psi[:-1]
+        self.commands.gather(self._ref_lags, out=ref.commands)
+        d = self.d if self.integral else None
+        ref.run(self._ref_psi0, d)
+        ref.pose(self._ref_eta0, d, self._ref_y)
 
     # --- helpers ------------------------------------------------------------------------------
     def _refresh_outputs(self) -> None:

@@ -18,7 +18,7 @@ class RingBuffer:
         self.depth = depth
         self.data = np.zeros((depth, *shape))
         self.head = 0
-        self._idx = np.zeros(0, dtype=np.intp)
+        self._idx: dict[tuple[int, ...], np.ndarray] = {}  # index scratch per lag shape
 
     def fill(self, value) -> None:
         """Every entry = value (a reset: the history is as if `value` had always been pushed)."""
@@ -37,8 +37,10 @@ class RingBuffer:
         return self.data[(self.head - j) % self.depth]
 
     def gather(self, lags: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """out[i] = ago(lags[i]) for an integer array of lags (allocation-free after first use)."""
-        if self._idx.shape != lags.shape:
-            self._idx = np.zeros(lags.shape, dtype=np.intp)
-        np.subtract(self.head, lags, out=self._idx)
-        return np.take(self.data, self._idx, axis=0, out=out, mode="wrap")  # wrap: index mod depth
+        """out[i] = ago(lags[i]) for an integer array of lags, any shape (allocation-free after
+        the first use of each shape)."""
+        idx = self._idx.get(lags.shape)
+        if idx is None:
+            idx = self._idx[lags.shape] = np.zeros(lags.shape, dtype=np.intp)
+        np.subtract(self.head, lags, out=idx)
+        return np.take(self.data, idx, axis=0, out=out, mode="wrap")  # wrap: index mod depth

@@ -1,0 +1,74 @@
+"""The batched rollout (velocity recursion, then the pose sum) equals the model's own steps, and
+the chain's propagated form keeps no numpy block per tick (small blocks included)."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from kpiod.control.batch import LinearRollout, ReliftedRollout
+from kpiod.control.chain import ChainPredictor
+from kpiod.model.koopman import KoopmanModel
+from kpiod.model.observables import HYDRO_TERMS, Observables
+
+
+def model() -> KoopmanModel:
+    rng = np.random.default_rng(7)
+    obs = Observables(rng.normal(0, 0.1, 4), rng.uniform(0.2, 0.6, 4), rng.standard_normal((6, 4)),
+                      1.3, tuple(HYDRO_TERMS))
+    nv = obs.size
+    A_v = 0.9 * np.eye(nv) + 0.01 * rng.standard_normal((nv, nv))
+    return KoopmanModel(0.04, obs, A_v, 0.01 * rng.standard_normal((nv, 4)), 0.01 * rng.standard_normal(nv))
+
+
+@pytest.mark.parametrize("relift", [True, False])
+def test_a_rollout_of_several_rows_equals_repeated_model_steps(relift):
+    m, steps, rows = model(), 7, 3
+    rng = np.random.default_rng(1)
+    eta0 = rng.normal(0, 1, (rows, 4))
+    eta0[:, 3] += 3.0  # headings near ±π, unwrapped
+    nu0 = rng.normal(0, 0.3, (rows, 4))
+    psi0 = m.observables.lift_batch(nu0, np.zeros((rows, m.observables.size)))
+    if not relift:
+        psi0 += rng.normal(0, 0.01, psi0.shape)  # a non-relifted state need not be ψᵛ(ν)
+    U = rng.normal(0, 5, (steps, rows, 4))
+    roll = LinearRollout(m, steps, rows) if not relift else ReliftedRollout(m, steps, rows,
+                                                                          lift_with_d=False)
+    roll.commands[...] = U
+    roll.run(psi0, None)
+    got = roll.pose(eta0, None, np.zeros((rows, 8)))
+    for i in range(rows):
+        x = np.concatenate([eta0[i], psi0[i]])
+        for j in range(steps):
+            m.step(x, U[j, i], out=x, relift=relift)
+        np.testing.assert_allclose(got[i], x[:8], rtol=1e-12, atol=1e-12)
+
+
+def test_the_propagated_chain_keeps_no_numpy_block_per_tick():
+    m = model()
+    K = np.zeros((m.N + 8, 8))
+    K[:8, :8] = 0.05 * np.eye(8)
+    chain = ChainPredictor(m, K, 10, 5, relift=True, innovation="propagated")
+    y, valid, u = np.full(8, 0.1), np.ones(8, dtype=bool), np.array([3.0, -1.0, 0.5, 0.2])
+    chain.reset(y, u)
+    domain = [tracemalloc.DomainFilter(True, np.lib.tracemalloc_domain)]
+
+    def blocks():
+        stats = tracemalloc.take_snapshot().filter_traces(domain).statistics("filename")
+        return sum(s.count for s in stats)
+
+    for _ in range(5):
+        chain.observe(y, valid)
+        chain.advance(u)
+    tracemalloc.start()
+    try:
+        before = blocks()
+        for _ in range(20):
+            chain.observe(y, valid)
+            chain.advance(u)
+        after = blocks()
+    finally:
+        tracemalloc.stop()
+    assert after == before
