@@ -67,7 +67,8 @@ class Cascade:
         self.gains = gains
         self.dt = dt_s
         self.velocity_ref = np.zeros(4)  # uᵇ: the outer loop's clamped body-velocity demand
-        self._u_prev = np.zeros(4)  # applied command u[k−1]
+        self._u_prev = np.zeros(4)  # u[k−1]: the request, or the applied command where it saturated
+        self._u_req = [0.0] * 4  # this tick's request
         self._saturated = [False] * 4
         self._pose_prev = [0.0] * 4  # ŷᵖ[k−1]
         self._e_v_prev = [0.0] * 4
@@ -121,6 +122,7 @@ class Cascade:
             step_max = g.rate_max[i] * dt
             du = min(max(du, -step_max), step_max)
             out[i] = min(max(u_prev + du, -g.command_max[i]), g.command_max[i])
+            self._u_req[i] = float(out[i])
             self._e_v_prev[i] = e
         self._pose_prev = pose
         self._nu_prev2 = self._nu_prev
@@ -129,7 +131,13 @@ class Cascade:
         return out
 
     def commit(self, applied, saturated) -> None:
-        """The command the actuator really applied at this tick and its saturation flags."""
-        self._u_prev[:] = applied
+        """The command the actuator really applied at this tick and its saturation flags.
+
+        On a saturated axis the PID continues from the applied (clamped) command: anti-windup.
+        Elsewhere it continues from its own request: what the actuator adds or removes without
+        saturating (the T200 deadband's jump to the smallest thrust, the attitude hold's heave
+        coupling) is not windup, and storing it would shift the command by that amount every tick.
+        """
         for i in range(4):
             self._saturated[i] = bool(saturated[i])
+            self._u_prev[i] = applied[i] if self._saturated[i] else self._u_req[i]
