@@ -107,6 +107,53 @@ def test_inner_command_leaves_the_limit_soon_after_a_long_saturation():
     assert ticks_at_limit <= 4
 
 
+class StoredAppliedCascade(Cascade):
+    """The earlier rule, for comparison: u[k−1] ← the applied command on every axis."""
+
+    def commit(self, applied, saturated) -> None:
+        super().commit(applied, saturated)
+        self._u_prev[:] = applied
+
+
+def hover_with_deadband(cascade: Cascade, ticks: int = 3000) -> float:
+    """Max |z error| (m) over the last 40 s holding depth on a 1-D heave axis (mass 38 kg,
+    damping 33 N·s/m, net weight 1 N) whose thrusters give nothing below 0.5 N and jump to at
+    least 2 N above it (a deadband)."""
+    out = np.zeros(4)
+    z = w = 0.0
+    errors = []
+    for _ in range(ticks):
+        cascade.step(np.zeros(4), np.array([0, 0, z, 0, 0, 0, w, 0]), out)
+        force = 0.0 if abs(out[2]) < 0.5 else math.copysign(max(abs(out[2]), 2.0), out[2])
+        applied = out.copy()
+        applied[2] = force
+        cascade.commit(applied, NO_SAT)
+        w += DT * (force + 1.0 - 33.0 * w) / 38.0
+        z += DT * w
+        errors.append(abs(z))
+    return max(errors[-1000:])
+
+
+def test_deadband_jump_in_the_applied_force_is_not_stored_as_the_pids_command():
+    # the PID keeps its own request off saturation, so it can average through the deadband
+    own = hover_with_deadband(Cascade(CascadeGains(), DT))
+    assert own < 0.02
+    # continuing from the jumped force (the earlier rule) leaves a limit cycle several times larger
+    assert hover_with_deadband(StoredAppliedCascade(CascadeGains(), DT)) > 3 * own
+
+
+def test_saturated_axis_continues_from_the_applied_command():
+    cascade, out = Cascade(CascadeGains(), DT), np.zeros(4)
+    y = np.zeros(8)
+    cascade.step(np.array([5.0, 0, 0, 0]), y, out)
+    applied = out.copy()
+    applied[0] = 10.0  # the actuator clamped surge
+    cascade.commit(applied, np.array([True, False, False, False]))
+    request = out.copy()
+    cascade.step(np.array([5.0, 0, 0, 0]), y, out)
+    assert abs(out[0] - 10.0) < abs(out[0] - request[0])  # continued from 10 N, not the request
+
+
 def test_speed_limit_applies_to_the_body_frame_vector():
     g = CascadeGains(speed_max=(0.5, 0.5, 0.4, 0.6), kd_pos=(0, 0, 0, 0))
     cascade, out = Cascade(g, DT), np.zeros(4)

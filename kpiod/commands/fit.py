@@ -41,7 +41,8 @@ def add_arguments(p) -> None:
     p.add_argument("--split-s", type=float, default=None,
                    help="cut .kprec recordings into runs of this length (s)")
     p.add_argument("--n-rbf", type=int, default=16)
-    p.add_argument("--ridge", type=float, default=1e-4)
+    p.add_argument("--ridge", type=float, default=1e-6,
+                   help="ridge weight per snapshot pair (1e-6: docs/fitting.md, the low-speed response)")
     p.add_argument("--width-scale", type=float, default=1.0)
     p.add_argument("--no-design", action="store_true", help="skip the gain design")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
