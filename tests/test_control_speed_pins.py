@@ -2,7 +2,8 @@
 
 tests/data/predictor_pins.npz holds ŷ[k+τ] over 300 ticks of every predictor form (kpio and kpo,
 delayed and propagated, re-lifted or not, per-link gains, kpio-exact at τ = 50 and τ = 0), on
-the shipped model with its stored gains and on the bench's paper-sized model. It was written
+the model shipped at the time (kept as tests/data/pins_model.npz, with its stored gains: the
+shipped model may be refitted) and on the bench's paper-sized model. It was written
 by the implementation before the speed work (commit 09adca7) with
 `.venv/bin/python tests/test_control_speed_pins.py`; each prediction must equal it to 1e-12
 relative (per output component, relative to that component's largest magnitude in the case).
@@ -26,7 +27,7 @@ from kpiod.model.modelfile import load_model
 
 REPO = Path(__file__).parents[1]
 PINS = REPO / "tests" / "data" / "predictor_pins.npz"
-SHIPPED = REPO / "kpiod" / "data" / "default_model.npz"
+SHIPPED = REPO / "tests" / "data" / "pins_model.npz"  # the shipped model when the pins were written
 TICKS = 300
 RTOL = 1e-12
 
