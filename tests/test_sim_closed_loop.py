@@ -89,13 +89,8 @@ def test_a_start_on_the_floor_is_an_abort_not_a_crash():
     assert result.failsafe == "floor" and not result.success and result.metrics is None
 
 
-_NOT_YET = pytest.mark.xfail(strict=True, reason="kpio does not yet hold the 0.1 m success band "
-                             "on this task (docs/results.md); strict: an unexpected pass fails")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("index", [0, pytest.param(1, marks=_NOT_YET),
-                                   pytest.param(2, marks=_NOT_YET), pytest.param(3, marks=_NOT_YET)])
+@pytest.mark.parametrize("index", [0, 1, 2, 3])
 def test_shipped_kpio_solves_the_paper_table2_tasks(index):
     from kpiod.model.modelfile import load_model
 
