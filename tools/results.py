@@ -229,16 +229,22 @@ def table52(results) -> list[str]:
         if j.group.startswith("52"):
             groups.setdefault(_label(j), []).append(r)
     lines = ["## The 52 set-point tests (scenarios/paper_52.toml, 120 s each)", "",
-             "Means over the successful tests, as the paper averages its 52.", "",
-             "| controller | success | NRMSE | SSE | RT (s) | OS (%) |",
-             "|---|---|---|---|---|---|"]
+             "Means over the successful tests, as the paper averages its 52. Success is judged on "
+             "the true state; \"on the estimate\" judges the same runs on the vehicle's own "
+             "DVL-dead-reckoned estimate, which is all a pool test like the paper's can measure "
+             "(the simulated A50 has a 1 % σ scale error per run, so the estimate drifts from the "
+             "truth by centimetres per metre travelled).", "",
+             "| controller | success | success on the estimate | NRMSE | SSE | RT (s) | OS (%) |",
+             "|---|---|---|---|---|---|---|"]
     for label in CONTROLLERS + (PID_NO_DELAY,):
         if label in groups:
             s = _means(groups[label])
+            on_estimate = sum(bool(r["success_on_estimate"]) for r in groups[label])
             lines.append(f"| {label} | {100 * s[0]:.0f} % ({len(groups[label])}) | "
+                         f"{100 * on_estimate / len(groups[label]):.0f} % | "
                          + " | ".join(_f(v, spec) for v, spec in
                                       zip(s[1:], (".4f", ".5f", ".2f", ".2f"), strict=True)) + " |")
-    lines.append("| KPIO (paper) | — | " + " | ".join(
+    lines.append("| KPIO (paper) | — | — | " + " | ".join(
         format(v, spec) for v, spec in zip(PAPER_52, (".4f", ".4f", ".2f", ".2f"), strict=True))
         + " |")
     lines += ["", "Predictor accuracy over the same tests: RMSE of each predictor's ŷ[k+τ] "

@@ -159,6 +159,9 @@ class TaskResult:
     max_abs_command: tuple[float, float, float, float]
     wall_s: float
     notes: list[str] = field(default_factory=list)
+    estimate_metrics: metrics.SetpointMetrics | None = None
+    """The same metrics on the vehicle's own estimate y[k] instead of the true state: what a pool
+    test with only the DVL (the paper's) can measure; dead-reckoning drift is invisible to it."""
 
     @property
     def success(self) -> bool:
@@ -328,12 +331,14 @@ def _result(scenario, task, controller, trace, step_tick, failsafe, diverged, ta
     n = trace.ticks
     completed = step_tick is not None and n - step_tick >= duration_ticks and not (
         failsafe or diverged)
-    result_metrics = None  # an aborted test has no metrics (a "—" in the tables)
+    result_metrics = estimate_metrics = None  # an aborted test has no metrics (a "—" in the tables)
     if completed:
         w = slice(step_tick, n)
         if task.goal is not None:
             result_metrics = metrics.setpoint_metrics(trace.t[w] - step_tick * DT_S,
                                                       trace.truth[w, :4], task.start, task.goal)
+            estimate_metrics = metrics.setpoint_metrics(trace.t[w] - step_tick * DT_S,
+                                                        trace.measured[w, :4], task.start, task.goal)
         else:
             result_metrics = metrics.trajectory_metrics(
                 trace.truth[w, :3], task.start, task.waypoints, task.accept_radius_m)
@@ -342,7 +347,7 @@ def _result(scenario, task, controller, trace, step_tick, failsafe, diverged, ta
     max_cmd = tuple(float(v) for v in np.max(np.abs(trace.applied[:max(n, 1)]), axis=0))
     return TaskResult(task, scenario.controller.kind, trace, step_tick, result_metrics, failsafe,
                       diverged, pred, max_cmd, time.perf_counter() - wall0,
-                      list(getattr(controller, "notes", [])))
+                      list(getattr(controller, "notes", [])), estimate_metrics)
 
 
 def run_scenario(scenario: Scenario, model_file=None,
@@ -363,7 +368,9 @@ def task_report(result: TaskResult) -> dict:
              "nrmse": None, "sse": None, "rise_time_s": None, "overshoot_pct": None,
              "max_abs_command": list(result.max_abs_command), "failsafe": result.failsafe,
              "diverged": result.diverged, "prediction_rmse": result.prediction_rmse,
-             "sim_s": result.sim_s}
+             "sim_s": result.sim_s,
+             "success_on_estimate": (None if result.estimate_metrics is None
+                                     else result.estimate_metrics.success)}
     if isinstance(m, metrics.SetpointMetrics):
         entry.update(nrmse=m.nrmse, sse=m.sse, rise_time_s=m.rise_time_s,
                      overshoot_pct=m.overshoot_pct)
