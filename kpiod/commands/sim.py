@@ -4,7 +4,9 @@
 
 Prints one line per task (or, with --json, one JSON object: scenario, controller, tasks with
 their design §9 metrics, prediction RMSE and failsafe, and a summary whose means are over the
-successful tasks). Progress goes to stderr every few seconds of wall time. `--plot DIR` writes
+successful tasks). `ok` is success on the true state; `est` (`success_on_estimate`) the same
+test judged on the vehicle's own estimate, as a DVL-only pool test would measure it
+(docs/simulator.md). Progress goes to stderr every few seconds of wall time. `--plot DIR` writes
 per task the errors against time and the trajectory as PNG (matplotlib, imported only then).
 
 Exit codes: 0 when every task ran (whether or not it succeeded), 2 for a bad scenario file
@@ -94,10 +96,11 @@ def _fmt(value, spec: str) -> str:
 
 def _print_table(report: dict) -> None:
     print(f"scenario {report['scenario']}, controller {report['controller']}")
-    print(f"{'task':<12} {'ok':<3} {'NRMSE':>7} {'SSE':>8} {'RT s':>6} {'OS %':>6}  failsafe")
+    print(f"{'task':<12} {'ok':<3} {'est':<3} {'NRMSE':>7} {'SSE':>8} {'RT s':>6} {'OS %':>6}  failsafe")
     for t in report["tasks"]:
-        ok = t["success"]
+        ok, on_estimate = t["success"], t.get("success_on_estimate")
         print(f"{t['name']:<12} {'yes' if ok else 'no':<3}"
+              f" {'—' if on_estimate is None else ('yes' if on_estimate else 'no'):<3}"
               f" {_fmt(t['nrmse'] if ok else None, '7.4f')}"
               f" {_fmt(t['sse'] if ok else None, '8.5f')}"
               f" {_fmt(t['rise_time_s'] if ok else None, '6.2f')}"
