@@ -261,6 +261,34 @@ def table52(results) -> list[str]:
     return lines + [""]
 
 
+def agreement(results) -> list[str]:
+    """The paper's qualitative findings (kpo worse than kpio; pid unable to finish the tasks
+    that move x, y or yaw) checked against the 52 tests."""
+    tasks = load_scenario(SCENARIOS / "paper_52.toml").tasks
+    moves_xy_yaw = {t.name for t in tasks
+                    if any(abs(g - s) > 1e-6 for g, s, a in zip(t.goal, t.start, range(4), strict=True)
+                           if a != 2)}
+    groups: dict[str, list] = {}
+    for j, r, _, _ in results:
+        if j.group == "52":
+            groups.setdefault(j.kind, []).append(r)
+    lines = ["## The paper's qualitative findings, checked", ""]
+    if "kpio" in groups and "kpo" in groups:
+        (s_i, _, sse_i, *_), (s_o, _, sse_o, *_) = _means(groups["kpio"]), _means(groups["kpo"])
+        lines.append(f"- kpo against kpio (52 tests): success {100 * s_o:.0f} % against "
+                     f"{100 * s_i:.0f} %, SSE {_f(sse_o, '.4f')} against {_f(sse_i, '.4f')}. The "
+                     "paper found kpo worse; here kpo " + ("is worse in steady-state error (no "
+                     "integral state: a steady offset remains)" if (sse_o or 0) > (sse_i or 0)
+                                                           else "is not worse") + ".")
+    if "pid" in groups:
+        moving = [r for r in groups["pid"] if r["name"] in moves_xy_yaw]
+        done = sum(r["success"] for r in moving)
+        lines.append(f"- pid under the 2 s delay finishes {done} of the {len(moving)} tests that "
+                     "move x, y or yaw (the paper: unable to finish them)"
+                     + (" — the simulation agrees." if done == 0 else "."))
+    return lines + [""]
+
+
 def sweeps(results) -> tuple[list[str], dict]:
     points: dict = {}
     for j, r, _, _ in results:
@@ -392,7 +420,8 @@ def page(model_path, model_file, results, wall_s, figs, sweep_lines) -> str:
              f"Simulated {sim_s / 3600:.1f} h in {wall_s / 60:.1f} min of wall time; sim speed "
              f"{sim_s / task_wall:.1f}× real time per process (closed loop incl. plant, "
              "estimator, controller and actuator; the oracle runs a second plant).", ""]
-    lines += table1(model_file) + table2(results) + table52(results) + sweep_lines
+    lines += table1(model_file) + table2(results) + table52(results) + agreement(results)
+    lines += sweep_lines
     lines += ["## Figures", ""]
     lines += [f"![{p}]({p})" for p in figs if not p.endswith("-trajectory.png")
               or "square" in p or "lawnmower" in p]
