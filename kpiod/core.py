@@ -89,24 +89,25 @@ _LEAK = mavlink2.MAV_SYS_STATUS_SENSOR_LEAK
 _STRANGER_EVENTS_MAX = 32
 _CTL_COMMANDS = ("status", "engage", "disengage", "hold", "set-origin", "goto", "mission")
 
-SUMMARY_FIELDS = (
-    "tick", "state", "engaged", "armed", "late",
-    *(f"y_{n}" for n in NAMES), *(f"valid_{n}" for n in NAMES), *(f"pred_{n}" for n in NAMES),
-    "ref_x", "ref_y", "ref_z", "ref_psi",
-    "u_req_x", "u_req_y", "u_req_z", "u_req_n",
-    "u_applied_x", "u_applied_y", "u_applied_z", "u_applied_n",
-    "stick_surge", "stick_sway", "stick_heave", "stick_yaw",
-)
-"""Keys of `Core.summary` (every value a float): state code (safety.STATE_CODE), flags 0/1,
-y / validity / prediction ŷ[k+τ] (m, rad, m/s, rad/s), reference, command requested and applied
-(N, N·m), sticks sent this tick ([−1, 1]; after the injected delay)."""
-_ESTIMATE_KEYS = tuple((f"y_{n}", f"valid_{n}", f"pred_{n}") for n in NAMES)
-_AXIS_KEYS = (("ref_x", "u_req_x", "u_applied_x", "stick_surge"),
-              ("ref_y", "u_req_y", "u_applied_y", "stick_sway"),
-              ("ref_z", "u_req_z", "u_applied_z", "stick_heave"),
-              ("ref_psi", "u_req_n", "u_applied_n", "stick_yaw"))
-"""Summary keys per component of y, and per axis (reference, command requested and applied,
-stick)."""
+SUMMARY_PARTS: dict[str, tuple[str, ...]] = {
+    "state": ("tick", "state", "engaged", "armed", "late", *(f"y_{n}" for n in NAMES),
+              *(f"valid_{n}" for n in NAMES), "ref_x", "ref_y", "ref_z", "ref_psi"),
+    "command": ("u_req_x", "u_req_y", "u_req_z", "u_req_n",
+                "u_applied_x", "u_applied_y", "u_applied_z", "u_applied_n",
+                "stick_surge", "stick_sway", "stick_heave", "stick_yaw"),
+    "controller": tuple(f"pred_{n}" for n in NAMES),
+}
+"""The fields of `Core.summary`, in order, in three parts (the recording's summary channels of
+the same names): ``state`` the tick, state code (safety.STATE_CODE), flags 0/1, y and validity
+(m, rad, m/s, rad/s) and the reference; ``command`` the command requested and applied (N, N·m)
+and the sticks sent this tick ([−1, 1]; after the injected delay); ``controller`` the
+prediction ŷ[k+τ]."""
+SUMMARY_FIELDS = tuple(name for names in SUMMARY_PARTS.values() for name in names)
+"""Names of the elements of `Core.summary`, in order."""
+_AT = {name: i for i, name in enumerate(SUMMARY_FIELDS)}
+_Y, _VALID, _PRED = (slice(_AT[f"{p}_x"], _AT[f"{p}_x"] + len(NAMES)) for p in ("y", "valid", "pred"))
+_REF, _U_REQ, _U_APPLIED, _STICK = (slice(_AT[k], _AT[k] + 4)
+                                    for k in ("ref_x", "u_req_x", "u_applied_x", "stick_surge"))
 
 
 class CoreBuildError(ValueError):
@@ -266,7 +267,15 @@ class Core:
         self._stopping = False
         self._done = False
         self._tick = 0
-        self.summary: dict[str, float] = dict.fromkeys(SUMMARY_FIELDS, 0.0)
+        self.summary = np.zeros(len(SUMMARY_FIELDS), dtype="<f8")
+        """This tick's summary, float64 (little-endian, as recorded), named by
+        `SUMMARY_FIELDS`."""
+        self.summary_parts: dict[str, np.ndarray] = {}
+        """`SUMMARY_PARTS` name → the view of `summary` holding its fields."""
+        start = 0
+        for part, names in SUMMARY_PARTS.items():
+            self.summary_parts[part] = self.summary[start:start + len(names)]
+            start += len(names)
 
     def _check_model(self, model_file) -> None:
         if model_file is None:
@@ -800,22 +809,19 @@ class Core:
         return None
 
     def _summarise(self, tick: int, late: bool) -> None:
-        s, est, pred = self.summary, self.estimator, self.controller.prediction
-        s["tick"] = float(tick)
-        s["state"] = float(STATE_CODE[self.safety.state])
-        s["engaged"] = float(self.safety.engaged)
-        s["armed"] = float(self.armed)
-        s["late"] = float(late)
-        for i, (y, valid, prediction) in enumerate(_ESTIMATE_KEYS):
-            s[y] = float(est.y[i])
-            s[valid] = float(est.valid[i])
-            s[prediction] = float(pred[i])
-        ref = self.setpoint.ref
-        for i, (a, b, c, d) in enumerate(_AXIS_KEYS):
-            s[a] = float(ref[i])
-            s[b] = float(self.u_req[i])
-            s[c] = float(self.u_applied[i])
-            s[d] = float(self.sticks_out[i])
+        s, est = self.summary, self.estimator  # the first five fields of SUMMARY_PARTS["state"]
+        s[0] = tick
+        s[1] = STATE_CODE[self.safety.state]
+        s[2] = self.safety.engaged
+        s[3] = self.armed
+        s[4] = late
+        s[_Y] = est.y
+        s[_VALID] = est.valid
+        s[_REF] = self.setpoint.ref
+        s[_U_REQ] = self.u_req
+        s[_U_APPLIED] = self.u_applied
+        s[_STICK] = self.sticks_out
+        s[_PRED] = self.controller.prediction
 
 
 class CtlError(Exception):

@@ -18,7 +18,6 @@ SIGTERM / SIGINT set ``Rx.signal = "term"``; the loop keeps ticking until the co
 from __future__ import annotations
 
 import dataclasses
-import functools
 import gc
 import math
 import os
@@ -37,7 +36,7 @@ from kpiod.io.links import RX_SOURCES, LinkPlan, Links, plan_links
 from kpiod.io.realtime import configure_realtime, freeze_heap, thaw_heap
 from kpiod.io.signing import FrameSigner, SigningKeyError, load_signing_key
 from kpiod.io.status import NS_PER_S, MonotonicNs, Transport
-from kpiod.record.format import Channel, can_payload, encode_tick_frames
+from kpiod.record.format import ARRAY_SUMMARY_CHANNELS, Channel, can_payload, encode_tick_frames
 from kpiod.record.writer import RecordingWriter
 from kpiod.sdnotify import SdNotifier
 
@@ -56,8 +55,6 @@ _RX_CHANNEL = {
     "topside": Channel.RX_TOPSIDE,
     "ctl": Channel.RX_CTL,
 }
-_COMMAND_KEYS = ("u_req_", "u_applied_", "stick_")
-_CONTROLLER_KEYS = ("pred_",)
 SELECT_SLACK_NS = 1_500_000
 """epoll rounds its timeout up to whole ms: the selector sleeps until this close to the
 deadline, ``time.sleep`` (clock_nanosleep, ns resolution) does the rest."""
@@ -249,39 +246,6 @@ class TimingWindow:
         return event
 
 
-@functools.lru_cache(maxsize=8)
-def summary_channels(keys: tuple[str, ...]) -> tuple[tuple[int, tuple[str, ...]], ...]:
-    """Which keys of ``core.summary`` go to which summary channel: ``command`` the command
-    requested, applied and sent (``u_req_*``, ``u_applied_*``, ``stick_*``), ``controller`` its
-    internals (``pred_*``, the prediction ŷ[k+τ]), ``state`` everything else (tick, safety state,
-    flags, y and validity, reference); channels without keys are left out. Cached: the keys are
-    the same every tick."""
-    parts: dict[int, list[str]] = {Channel.STATE: [], Channel.COMMAND: [], Channel.CONTROLLER: []}
-    for key in keys:
-        if key.startswith(_COMMAND_KEYS):
-            parts[Channel.COMMAND].append(key)
-        elif key.startswith(_CONTROLLER_KEYS):
-            parts[Channel.CONTROLLER].append(key)
-        else:
-            parts[Channel.STATE].append(key)
-    return tuple((channel, tuple(names)) for channel, names in parts.items() if names)
-
-
-def split_summary(summary: Mapping[str, float]) -> dict[int, dict[str, float]]:
-    """``core.summary`` (one flat map of floats) as the recording's summary channels
-    (`summary_channels`)."""
-    return {channel: {key: summary[key] for key in keys}
-            for channel, keys in summary_channels(tuple(summary))}
-
-
-def summary_part(summary: Mapping[str, float], channel: int) -> dict[str, float]:
-    """The payload of one summary channel of ``split_summary`` ({} when it has no keys)."""
-    for part, keys in summary_channels(tuple(summary)):
-        if part == channel:
-            return {key: summary[key] for key in keys}
-    return {}
-
-
 # --- the shell -----------------------------------------------------------------------------------
 
 
@@ -321,6 +285,9 @@ class Shell:
         self._signer = signer
         self._timing = TimingWindow(max(1, round(rate_hz)))
         self._seq: dict[int, int] = {}
+        self._summary_parts = [(ARRAY_SUMMARY_CHANNELS[name], values) for name, values
+                               in getattr(core, "summary_parts", {}).items()]
+        """(channel, the core's float64 view) per summary part, recorded as its bytes."""
         self._links_up = {link.status.name: link.status.up for link in links.all()}
         self._status_text = ""
         self.signal: str | None = None
@@ -420,9 +387,7 @@ class Shell:
         items += [(Channel.TX_CAN, can_payload(can_id, data)) for can_id, data in tx.can]
         items += [(Channel.TX_DVL, command) for command in tx.dvl]
         items += [(Channel.TX_CTL, reply) for reply in tx.ctl]
-        summary = getattr(self._core, "summary", None)
-        if isinstance(summary, Mapping):
-            items += split_summary(summary).items()
+        items += [(channel, values.tobytes()) for channel, values in self._summary_parts]
         items += [(Channel.EVENT, event) for event in events]
         items.append((Channel.TIMING, {"late_ns": slot.late_ns, "compute_ns": compute_ns}))
         self._recorder.put_tick(encode_tick_frames(slot.start_ns, slot.tick, items, self._seq))
@@ -551,7 +516,8 @@ def open_recorder(startup: Startup, state_dir: str | os.PathLike[str] | None) ->
     """The recording of this run: the effective config text and the model bytes in its
     header; a relative ``record.directory`` is under ``state_dir``."""
     from kpiod.config import config_text_and_hash
-    from kpiod.record.format import RecordingHeader
+    from kpiod.core import SUMMARY_PARTS
+    from kpiod.record.format import RecordingHeader, summary_fields
     from kpiod.record.writer import clock_anchor
 
     record = startup.config.record
@@ -566,6 +532,7 @@ def open_recorder(startup: Startup, state_dir: str | os.PathLike[str] | None) ->
         config_text=config_text_and_hash(startup.config)[0],
         model_bytes=startup.model_bytes,
         host=socket.gethostname(),
+        summary_fields=summary_fields(SUMMARY_PARTS),
         extra={"argv": list(sys.argv), "signed": startup.signer is not None},
     )
     return RecordingWriter(directory, header, rotate_bytes=int(record.rotate_mb * 1e6))

@@ -25,7 +25,7 @@ from test_core_support import (
 
 from kpiod.config import parse_config
 from kpiod.control.design import design_link
-from kpiod.core import SUMMARY_FIELDS, Core, CoreBuildError, Rx
+from kpiod.core import SUMMARY_FIELDS, SUMMARY_PARTS, Core, CoreBuildError, Rx
 from kpiod.model.koopman import KoopmanModel
 from kpiod.model.modelfile import load_model, save_model
 from kpiod.model.observables import Observables
@@ -155,14 +155,19 @@ def test_a_core_replays_recorded_rx_byte_for_byte():
     assert [replay.step(k, k * 40_000_000, rx)[0].autopilot for k, rx in recorded] == sent
 
 
-def test_the_summary_has_every_field_as_a_float():
+def test_the_summary_is_a_float64_array_named_by_its_fields_in_views_per_part():
     core, scene = make_core(), Scene()
     tick = engage(core, scene, engage_ready(core, scene))
     run(core, scene, range(tick, tick + 3))
-    assert tuple(core.summary) == SUMMARY_FIELDS
-    assert all(isinstance(v, float) for v in core.summary.values())
-    assert core.summary["state"] == 1.0 and core.summary["engaged"] == 1.0
-    assert core.summary["y_z"] == pytest.approx(2.0, abs=1e-6)
+    assert core.summary.dtype == np.dtype("<f8") and core.summary.shape == (len(SUMMARY_FIELDS),)
+    summary = dict(zip(SUMMARY_FIELDS, core.summary.tolist(), strict=True))
+    assert summary["state"] == 1.0 and summary["engaged"] == 1.0
+    assert summary["y_z"] == pytest.approx(2.0, abs=1e-6)
+    assert summary["tick"] == tick + 2 and summary["valid_z"] == 1.0
+    assert summary["u_req_z"] == core.u_req[2] and summary["pred_psi"] == core.controller.prediction[3]
+    parts = [core.summary_parts[name] for name in SUMMARY_PARTS]
+    assert np.concatenate(parts).tobytes() == core.summary.tobytes()
+    assert all(part.base is core.summary for part in parts)  # views: recorded without copying
 
 
 def test_a_non_finite_command_releases_and_restarts_the_predictors():

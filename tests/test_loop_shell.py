@@ -14,7 +14,9 @@ import json
 import os
 import signal
 import socket
+import struct
 
+import numpy as np
 import pytest
 
 from kpiod.io.journal import make_logger
@@ -82,7 +84,9 @@ class ContractCore:
         self._stop_left = stop_ticks
         self._codec = MavlinkCodec(255, 191)
         self.calls: list[tuple[int, int, Rx]] = []
-        self.summary: dict = {}
+        self.summary = np.zeros(4, dtype="<f8")  # tick, y_x | u_req_x | pred_x
+        self.summary_parts = {"state": self.summary[0:2], "command": self.summary[2:3],
+                              "controller": self.summary[3:4]}
 
     def step(self, tick: int, now_ns: int, rx: Rx) -> tuple[Tx, list[dict]]:
         self.calls.append((tick, now_ns, rx))
@@ -92,7 +96,7 @@ class ContractCore:
         if rx.signal == "term":
             self._stop_left -= 1
             tx.done = self._stop_left <= 0
-        self.summary = {"tick": float(tick), "y_x": 0.5, "u_req_x": 1.0, "pred_x": 0.25}
+        self.summary[:] = (tick, 0.5, 1.0, 0.25)
         return tx, events
 
 
@@ -310,9 +314,9 @@ def test_rx_from_links_tx_signed_on_the_wire_and_unsigned_in_the_recording(
     assert recorded_tx[2] == 0 and len(recorded_tx) == len(wire_0) - 13  # unsigned
     assert wire_0[10:-15] == recorded_tx[10:-2]
     states = [f.payload for f in by_channel[Channel.STATE]]
-    assert states == [{"tick": 0.0, "y_x": 0.5}, {"tick": 1.0, "y_x": 0.5}]
-    assert by_channel[Channel.COMMAND][0].payload == {"u_req_x": 1.0}
-    assert by_channel[Channel.CONTROLLER][1].payload == {"pred_x": 0.25}
+    assert states == [struct.pack("<2d", 0.0, 0.5), struct.pack("<2d", 1.0, 0.5)]
+    assert by_channel[Channel.COMMAND][0].payload == struct.pack("<d", 1.0)
+    assert by_channel[Channel.CONTROLLER][1].payload == struct.pack("<d", 0.25)
     assert [f.payload["compute_ns"] for f in by_channel[Channel.TIMING]] == [5 * MS, 5 * MS]
     assert [(f.tick, f.mono_ns, f.seq) for f in by_channel[Channel.TIMING]] == [
         (0, T0_NS, 0),

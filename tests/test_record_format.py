@@ -1,6 +1,7 @@
 """The .kprec format: header round trip, frame layout, float64 bit-exactness, version refusal."""
 
 import hashlib
+import math
 import struct
 import zlib
 
@@ -23,6 +24,8 @@ from kpiod.record.format import (
     encode_header,
     segment_index,
     segment_path,
+    summary_fields,
+    summary_map,
 )
 from kpiod.record.reader import RecordingReader
 
@@ -64,13 +67,15 @@ def test_header_round_trips_config_model_anchor_and_registry(tmp_path):
     assert read.channels == {int(k): v for k, v in CHANNEL_NAMES.items()}
     assert read.extra == {"git": "v0.1-3-gabc", "argv": ["kpiod", "run"]}
     assert (read.host, read.kpiod_version, read.segment) == ("rov-pi", "0.1.0+test", 0)
-    assert read.format == (1, 0)
+    assert read.format == (1, 1)
+    assert read.summary_fields == {}
     assert read.wall_ns_at(header.mono_ns + 5) == header.wall_ns + 5
 
 
 def test_header_record_carries_hashes_of_embedded_bytes():
     payload = make_header().to_payload()
-    assert payload["format"] == [1, 0]
+    assert payload["format"] == [1, 1]
+    assert payload["schema_version"] == 2
     assert payload["model_sha256"] == hashlib.sha256(MODEL).hexdigest()
     assert payload["config_sha256"] == hashlib.sha256(CONFIG.encode()).hexdigest()
     tampered = dict(payload, config_text=CONFIG + "x")
@@ -126,7 +131,36 @@ def test_unknown_major_format_is_refused_naming_both_versions(tmp_path):
     path = write_recording(tmp_path / "v2.kprec", [], header=make_header(format=(2, 3)))
     with pytest.raises(UnsupportedFormatError) as error:
         RecordingReader(path)
-    assert "2.3" in str(error.value) and "1.x" in str(error.value) and "1.0" in str(error.value)
+    assert "2.3" in str(error.value) and "1.x" in str(error.value) and "1.1" in str(error.value)
+
+
+def test_schema_1_recording_is_refused_naming_its_version(tmp_path):
+    path = write_recording(tmp_path / "s1.kprec", [], header=make_header(schema_version=1))
+    with pytest.raises(UnsupportedFormatError, match="recording schema 1 is not supported") as error:
+        RecordingReader(path)
+    assert "reads schema 2" in str(error.value) and "summaries as maps" in str(error.value)
+
+
+def test_summary_fields_round_trip_and_name_array_summaries(tmp_path):
+    fields = summary_fields({"state": ("tick", "y_x"), "command": ("u_req_x",)})
+    assert fields == {Channel.STATE: ("tick", "y_x"), Channel.COMMAND: ("u_req_x",)}
+    values = np.array([7.0, -0.0], dtype="<f8")
+    path = write_recording(tmp_path / "a.kprec", [(1, 7, Channel.STATE, 0, values.tobytes())],
+                           header=make_header(summary_fields=fields))
+    with RecordingReader(path) as reader:
+        (frame,) = reader
+        names = reader.header.summary_fields[Channel.STATE]
+    assert names == ("tick", "y_x")
+    named = summary_map(frame.payload, names)
+    assert named == {"tick": 7.0, "y_x": 0.0} and math.copysign(1.0, named["y_x"]) == -1.0
+    assert summary_map(frame.payload[:-1], names) is None
+    assert summary_map([7.0, 0.0], names) is None
+
+
+def test_malformed_summary_fields_are_refused():
+    payload = dict(make_header().to_payload(), summary_fields={30: "tick"})
+    with pytest.raises(RecordingError, match="summary_fields"):
+        RecordingHeader.from_payload(payload)
 
 
 def test_newer_minor_format_is_read(tmp_path):

@@ -38,10 +38,13 @@ FRAME_HEAD = struct.Struct("<2sII")
 MAX_BODY_BYTES = 1 << 26
 """Largest body a frame may carry (64 MiB): a longer length field is corruption."""
 
-FORMAT_VERSION = (1, 0)
-"""Container version [major, minor]: a reader refuses another major, accepts any minor."""
-SCHEMA_VERSION = 1
-"""Version of the payload conventions of the channels below."""
+FORMAT_VERSION = (1, 1)
+"""Container version [major, minor]: a reader refuses another major, accepts any minor
+(1.1 added the header's ``summary_fields``)."""
+SCHEMA_VERSION = 2
+"""Version of the payload conventions of the channels below: 2 writes the ``state``,
+``command`` and ``controller`` summaries as float64 arrays named by the header's
+``summary_fields`` (1 wrote them as maps, and is refused: `UnsupportedFormatError`)."""
 
 SEGMENT_SUFFIX = ".kprec"
 
@@ -51,7 +54,7 @@ class RecordingError(ValueError):
 
 
 class UnsupportedFormatError(RecordingError):
-    """A recording whose container major version this code does not read."""
+    """A recording whose container major version or payload schema this code does not read."""
 
 
 class Channel(IntEnum):
@@ -107,7 +110,34 @@ SUMMARY_CHANNELS = frozenset(
         Channel.TIMING,
     }
 )
-"""Decoded summaries (payload: msgpack map or array of float64)."""
+"""Decoded summaries (payload: msgpack map, or float64 array: `ARRAY_SUMMARY_CHANNELS`)."""
+ARRAY_SUMMARY_CHANNELS: Mapping[str, int] = {
+    "state": Channel.STATE,
+    "command": Channel.COMMAND,
+    "controller": Channel.CONTROLLER,
+}
+"""Summary part name (`kpiod.core.SUMMARY_PARTS`) → its channel. Payload: bin, the part's
+values as float64 little-endian, 8 bytes each, named in order by the header's
+``summary_fields[channel]``."""
+
+
+def summary_fields(parts: Mapping[str, tuple[str, ...]]) -> dict[int, tuple[str, ...]]:
+    """The header's ``summary_fields`` for summary parts (name → field names)."""
+    return {ARRAY_SUMMARY_CHANNELS[name]: tuple(names) for name, names in parts.items()}
+
+
+def summary_values(payload: Any, count: int) -> tuple[float, ...] | None:
+    """The ``count`` float64 of an array summary payload; None when it is not that."""
+    if type(payload) is not bytes or len(payload) != 8 * count:
+        return None
+    return struct.unpack(f"<{count}d", payload)
+
+
+def summary_map(payload: Any, names: tuple[str, ...]) -> dict[str, float] | None:
+    """An array summary payload as {field name: value}; None when it does not hold one
+    float64 per name."""
+    values = summary_values(payload, len(names))
+    return None if values is None else dict(zip(names, values, strict=True))
 
 
 CAN_ID = struct.Struct("<I")
@@ -144,6 +174,8 @@ class RecordingHeader:
     kpiod_version: str = kpiod.__version__
     schema_version: int = SCHEMA_VERSION
     channels: Mapping[int, str] = field(default_factory=lambda: dict(CHANNEL_NAMES))
+    summary_fields: Mapping[int, tuple[str, ...]] = field(default_factory=dict)
+    """Array summary channel → the names of its float64 elements, in order."""
     extra: Mapping[str, Any] = field(default_factory=dict)
     segment: int = 0
     format: tuple[int, int] = FORMAT_VERSION
@@ -174,6 +206,7 @@ class RecordingHeader:
             "kpiod_version": self.kpiod_version,
             "host": self.host,
             "channels": {int(k): v for k, v in self.channels.items()},
+            "summary_fields": {int(k): list(v) for k, v in self.summary_fields.items()},
             "segment": self.segment,
         }
         if self.extra:
@@ -198,6 +231,14 @@ class RecordingHeader:
                 f"reads format {FORMAT_VERSION[0]}.x (writes {FORMAT_VERSION[0]}."
                 f"{FORMAT_VERSION[1]})"
             )
+        schema = payload.get("schema_version")
+        if isinstance(schema, int) and schema != SCHEMA_VERSION:
+            raise UnsupportedFormatError(
+                f"recording schema {schema} is not supported: this kpiod reads schema "
+                f"{SCHEMA_VERSION} (summaries as float64 arrays named in the header)"
+                + ("; a schema 1 recording (summaries as maps) needs a kpiod from before schema 2 "
+                   "(git df13f99 or earlier)" if schema == 1 else "")
+            )
         expected = {
             "schema_version": int,
             "wall_ns": int,
@@ -209,12 +250,17 @@ class RecordingHeader:
             "kpiod_version": str,
             "host": str,
             "channels": dict,
+            "summary_fields": dict,
             "segment": int,
         }
         for key, kind in expected.items():
             if not isinstance(payload.get(key), kind):
                 got = type(payload[key]).__name__ if key in payload else "missing"
                 raise RecordingError(f"header field {key!r}: expected {kind.__name__}, got {got}")
+        fields = payload["summary_fields"]
+        if not all(isinstance(k, int) and isinstance(v, list) and all(isinstance(n, str) for n in v)
+                   for k, v in fields.items()):
+            raise RecordingError("header field 'summary_fields': expected {int: [str, ...]}")
         extra = payload.get("extra", {})
         if not isinstance(extra, dict):
             raise RecordingError(f"header field 'extra': expected map, got {type(extra).__name__}")
@@ -227,6 +273,7 @@ class RecordingHeader:
             kpiod_version=payload["kpiod_version"],
             schema_version=payload["schema_version"],
             channels=payload["channels"],
+            summary_fields={k: tuple(v) for k, v in fields.items()},
             extra=extra,
             segment=payload["segment"],
             format=(version[0], version[1]),

@@ -3,7 +3,9 @@
 
 Payload conventions read here (docs/recording.md): ``timing`` is a map with ``late_ns`` (how late
 the tick started against its deadline) and ``compute_ns`` (time spent in the step); ``event``
-is a map (failsafe transitions and other events); ``dropout`` is ``{lost, first_tick, last_tick}``.
+is a map (failsafe transitions and other events); ``dropout`` is ``{lost, first_tick, last_tick}``;
+``state``, ``command`` and ``controller`` are float64 arrays named by the header's
+``summary_fields``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from kpiod import DT_S
-from kpiod.record.format import CHANNEL_NAMES, RX_CHANNELS, SUMMARY_CHANNELS, Channel
+from kpiod.record.format import CHANNEL_NAMES, RX_CHANNELS, SUMMARY_CHANNELS, Channel, summary_map
 from kpiod.record.reader import Frame, RecordingReader, open_segments
 
 _FRAME_COLUMNS = ("tick", "mono_ns", "seq")
@@ -133,9 +135,13 @@ def _flatten(value: Any, prefix: str, out: dict[str, Any]) -> None:
         _flatten(item, f"{prefix}.{key}" if prefix else str(key), out)
 
 
-def _row(frame: Frame) -> dict[str, Any]:
+def _row(frame: Frame, fields: dict[int, tuple[str, ...]]) -> dict[str, Any]:
+    """One CSV row: an array summary as its named fields (``fields``: the header's
+    ``summary_fields``; a payload that does not fit its names stays as it is)."""
     columns: dict[str, Any] = {}
-    _flatten(frame.payload, "", columns)
+    names = fields.get(frame.channel)
+    named = None if names is None else summary_map(frame.payload, names)
+    _flatten(frame.payload if named is None else named, "", columns)
     row = {name: getattr(frame, name) for name in _FRAME_COLUMNS}
     for key, value in columns.items():
         row[f"payload.{key}" if key in row else key] = value
@@ -144,18 +150,20 @@ def _row(frame: Frame) -> dict[str, Any]:
 
 def export_csv(path: str | os.PathLike[str], out_dir: str | os.PathLike[str]) -> dict[str, Path]:
     """Write ``<channel>.csv`` in ``out_dir`` for each summary channel present in the recording
-    (columns ``tick, mono_ns, seq`` then the payload's keys in order of first appearance; floats
-    written as their shortest round-trip repr). Returns {channel name: CSV path}."""
+    (columns ``tick, mono_ns, seq`` then the payload's keys — an array summary's field names —
+    in order of first appearance; floats written as their shortest round-trip repr). Returns
+    {channel name: CSV path}."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     columns: dict[int, dict[str, None]] = {}
     names: dict[int, str] = {}
     readers = open_segments(path)
     try:
+        fields = dict(readers[0].header.summary_fields)
         for _, frame in _frames(readers):
             if frame.channel in SUMMARY_CHANNELS:
                 names.setdefault(frame.channel, CHANNEL_NAMES[frame.channel])
-                columns.setdefault(frame.channel, {}).update(dict.fromkeys(_row(frame)))
+                columns.setdefault(frame.channel, {}).update(dict.fromkeys(_row(frame, fields)))
         files = {channel: open(out / f"{names[channel]}.csv", "w", newline="") for channel in names}
         try:
             writers = {
@@ -166,7 +174,7 @@ def export_csv(path: str | os.PathLike[str], out_dir: str | os.PathLike[str]) ->
                 writer.writeheader()
             for _, frame in _frames(readers):
                 if frame.channel in writers:
-                    writers[frame.channel].writerow(_row(frame))
+                    writers[frame.channel].writerow(_row(frame, fields))
         finally:
             for file in files.values():
                 file.close()

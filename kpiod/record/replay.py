@@ -47,11 +47,18 @@ import msgpack
 import numpy as np
 
 from kpiod.config import Config, ConfigError, model_path, parse_config
-from kpiod.core import Core, CoreBuildError, Rx
-from kpiod.loop import summary_part
+from kpiod.core import SUMMARY_FIELDS, Core, CoreBuildError, Rx
 from kpiod.model.modelfile import ModelFile, ModelFileError, load_model
 from kpiod.protocol.mavlink import MavlinkCodec
-from kpiod.record.format import CHANNEL_NAMES, RX_CHANNELS, Channel, RecordingHeader, can_payload
+from kpiod.record.format import (
+    CHANNEL_NAMES,
+    RX_CHANNELS,
+    Channel,
+    RecordingHeader,
+    can_payload,
+    summary_map,
+    summary_values,
+)
 from kpiod.record.reader import Frame, RecordingReader, open_segments
 from kpiod.sim.metrics import prediction_rmse, setpoint_metrics
 
@@ -352,9 +359,13 @@ def _close(a: Any, b: Any, tolerance: float) -> bool:
     return a == b
 
 
-def _decoded(channel: int, payload: Any) -> Any:
-    """What the tolerance compares: MAVLink frames as their fields, control replies as JSON;
+def _decoded(channel: int, payload: Any, fields: dict[int, tuple[str, ...]]) -> Any:
+    """What the tolerance compares: MAVLink frames as their fields, control replies as JSON,
+    array summaries as their named values (``fields``: the recording's ``summary_fields``);
     anything undecodable stays as it is."""
+    if channel in fields:
+        named = summary_map(payload, fields[channel])
+        return payload if named is None else named
     if channel == Channel.TX_AUTOPILOT and isinstance(payload, bytes):
         messages = MavlinkCodec(0, 0).parse(payload)
         if len(messages) == 1:
@@ -368,9 +379,9 @@ def _decoded(channel: int, payload: Any) -> Any:
     return payload
 
 
-def _describe(channel: int, recorded: Any, produced: Any) -> str:
+def _describe(channel: int, recorded: Any, produced: Any, fields: dict[int, tuple[str, ...]]) -> str:
     """What differs between two items: the differing fields of decoded ones, else both."""
-    a, b = _decoded(channel, recorded), _decoded(channel, produced)
+    a, b = _decoded(channel, recorded, fields), _decoded(channel, produced, fields)
     if isinstance(a, dict) and isinstance(b, dict):
         kind = a.get("mavpackettype", "")
         fields = [f"{key} {a.get(key)!r} → {b.get(key)!r}" for key in {**a, **b}
@@ -380,31 +391,34 @@ def _describe(channel: int, recorded: Any, produced: Any) -> str:
     return " → ".join(t if len(t) <= 120 else t[:117] + "..." for t in texts)
 
 
-def _matches(channel: int, recorded: Any, produced: Any, tolerance: float | None) -> bool:
+def _matches(channel: int, recorded: Any, produced: Any, tolerance: float | None,
+             fields: dict[int, tuple[str, ...]]) -> bool:
     if tolerance is None:
         return _same_bits(recorded, produced)
-    return _close(_decoded(channel, recorded), _decoded(channel, produced), tolerance)
+    return _close(_decoded(channel, recorded, fields), _decoded(channel, produced, fields),
+                  tolerance)
 
 
 def outputs_match(channel: int, recorded: list[Any], produced: list[Any],
-                  tolerance: float | None) -> bool:
+                  tolerance: float | None, fields: dict[int, tuple[str, ...]]) -> bool:
     """Whether ``produced`` matches ``recorded`` on ``channel`` (bit for bit, or within
-    ``tolerance``)."""
+    ``tolerance``; ``fields`` names the array summaries' values)."""
     return len(recorded) == len(produced) and all(
-        _matches(channel, r, p, tolerance) for r, p in zip(recorded, produced, strict=True))
+        _matches(channel, r, p, tolerance, fields) for r, p in zip(recorded, produced, strict=True))
 
 
 def compare_outputs(channel: int, recorded: list[Any], produced: list[Any],
-                    tolerance: float | None) -> str | None:
+                    tolerance: float | None, fields: dict[int, tuple[str, ...]]) -> str | None:
     """None when ``produced`` matches ``recorded`` on ``channel``, else what differs."""
-    if outputs_match(channel, recorded, produced, tolerance):
+    if outputs_match(channel, recorded, produced, tolerance, fields):
         return None
-    same = [_matches(channel, r, p, tolerance) for r, p in zip(recorded, produced, strict=False)]
+    same = [_matches(channel, r, p, tolerance, fields)
+            for r, p in zip(recorded, produced, strict=False)]
     if all(same):
         return f"recorded {len(recorded)} items, replayed {len(produced)}"
     i = same.index(False)
     return f"item {i + 1} of {len(recorded)} (recorded → replayed): " \
-        f"{_describe(channel, recorded[i], produced[i])}"
+        f"{_describe(channel, recorded[i], produced[i], fields)}"
 
 
 def produced_outputs(core: Core, tx: Any) -> dict[int, list[Any]]:
@@ -414,7 +428,7 @@ def produced_outputs(core: Core, tx: Any) -> dict[int, list[Any]]:
         Channel.TX_CAN: [can_payload(can_id, data) for can_id, data in tx.can],
         Channel.TX_DVL: tx.dvl,
         Channel.TX_CTL: tx.ctl,
-        Channel.COMMAND: [summary_part(core.summary, Channel.COMMAND)],
+        Channel.COMMAND: [core.summary_parts["command"].tobytes()],
     }
 
 
@@ -441,23 +455,30 @@ class OutputDigest:
 
 
 class WhatIfTrace:
-    """Per-tick rows of a what-if replay, from ``core.summary`` and the recorded command."""
+    """Per-tick rows of a what-if replay: ``core.summary`` (named by `SUMMARY_FIELDS`) and the
+    recorded command's ``u_req_*`` (named by ``command_fields``, the recording's)."""
 
-    def __init__(self) -> None:
-        self.rows: list[dict[str, float]] = []
+    _U_REQ = ("u_req_x", "u_req_y", "u_req_z", "u_req_n")
+
+    def __init__(self, command_fields: tuple[str, ...]) -> None:
+        self.rows: list[np.ndarray] = []
         self.recorded_u_req: list[list[float]] = []
         self.failsafes: list[dict[str, Any]] = []
+        self._at = {name: i for i, name in enumerate(SUMMARY_FIELDS)}
+        recorded_at = {name: i for i, name in enumerate(command_fields)}
+        self._recorded_u_req = [recorded_at.get(name) for name in self._U_REQ]
+        self._command_count = len(command_fields)
 
     def add(self, core: Core, recorded_command: list[Any], events: list[dict]) -> None:
-        self.rows.append(dict(core.summary))
-        command = recorded_command[0] if recorded_command else {}
-        keys = ("u_req_x", "u_req_y", "u_req_z", "u_req_n")
-        self.recorded_u_req.append([float(command.get(k, math.nan)) if isinstance(command, dict)
-                                    else math.nan for k in keys])
+        self.rows.append(core.summary.copy())
+        values = summary_values(recorded_command[0], self._command_count) if recorded_command \
+            else None
+        self.recorded_u_req.append([math.nan if values is None or i is None else values[i]
+                                    for i in self._recorded_u_req])
         self.failsafes += [e for e in events if e.get("event") == "failsafe"]
 
-    def _columns(self, prefix: str, names: tuple[str, ...]) -> np.ndarray:
-        return np.array([[row[prefix + n] for n in names] for row in self.rows], dtype=float)
+    def _columns(self, table: np.ndarray, prefix: str, names: tuple[str, ...]) -> np.ndarray:
+        return table[:, [self._at[prefix + n] for n in names]]
 
     def metrics(self, core: Core) -> dict[str, Any]:
         """Design §9 on the estimated state: the set-point metrics of the last reference step
@@ -478,13 +499,14 @@ class WhatIfTrace:
         }
         if not self.rows:
             return out
-        tick = np.array([row["tick"] for row in self.rows])
-        engaged = np.array([row["engaged"] for row in self.rows]) > 0.5
-        y = self._columns("y_", state_names)
-        valid = self._columns("valid_", state_names) > 0.5
-        prediction = self._columns("pred_", state_names)
-        ref = self._columns("ref_", pose_names)
-        u_req = self._columns("u_req_", ("x", "y", "z", "n"))
+        table = np.array(self.rows)
+        tick = self._columns(table, "", ("tick",))[:, 0]
+        engaged = self._columns(table, "", ("engaged",))[:, 0] > 0.5
+        y = self._columns(table, "y_", state_names)
+        valid = self._columns(table, "valid_", state_names) > 0.5
+        prediction = self._columns(table, "pred_", state_names)
+        ref = self._columns(table, "ref_", pose_names)
+        u_req = self._columns(table, "u_req_", ("x", "y", "z", "n"))
         out["engaged_ticks"] = int(engaged.sum())
         tau = core.controller.tau_ticks
         all_valid = valid.all(axis=1)
@@ -549,7 +571,8 @@ def replay(
                           config_override=config_override, model_override=model_override)
         ticks = RecordedTicks(readers)
         result = ReplayResult()
-        trace = WhatIfTrace() if whatif else None
+        fields = dict(readers[0].header.summary_fields)
+        trace = WhatIfTrace(fields.get(Channel.COMMAND, ())) if whatif else None
         differences: list[Difference] = []
         digest = OutputDigest()
         started = time.perf_counter()
@@ -565,11 +588,11 @@ def replay(
             digest.add(produced)
             for channel in COMPARED:
                 if not outputs_match(channel, recorded.outputs[channel], produced[channel],
-                                     tolerance):
+                                     tolerance, fields):
                     result.differing_ticks += 1
                     if not differences:  # only the first difference is described
                         detail = compare_outputs(channel, recorded.outputs[channel],
-                                                 produced[channel], tolerance)
+                                                 produced[channel], tolerance, fields)
                         differences.append(Difference(recorded.tick, _name(channel), str(detail)))
                     break
         result.elapsed_s = time.perf_counter() - started

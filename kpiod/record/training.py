@@ -34,7 +34,7 @@ from kpiod.protocol.a50_json import A50JsonDecoder
 from kpiod.protocol.a50_serial import A50SerialDecoder
 from kpiod.protocol.dvl_records import DvlVelocity
 from kpiod.protocol.mavlink import MavlinkCodec
-from kpiod.record.format import RecordingError
+from kpiod.record.format import Channel, RecordingError, summary_map
 from kpiod.record.reader import open_segments
 from kpiod.record.replay import RecordedTicks
 from kpiod.sim.teleop import MAX_GAP_S
@@ -84,6 +84,7 @@ def runs_from_recording(path: str | os.PathLike[str], *, split_s: float | None =
         dvl = A50JsonDecoder() if config.dvl.transport == "tcp" else A50SerialDecoder()
         actuator = RcActuator(ap.mode)
         rc_age, sticks, force = ticks(ap.attitude_watchdog_s, rate), np.zeros(4), np.zeros(4)
+        state_fields = readers[0].header.summary_fields.get(Channel.STATE, ())
         rows: list[tuple[int, bool, list[float], float, bool, list[float], np.ndarray, bool]] = []
         last_rc: int | None = None
         for recorded in RecordedTicks(readers):
@@ -98,7 +99,7 @@ def runs_from_recording(path: str | os.PathLike[str], *, split_s: float | None =
                         actuator.force_from_sticks(sticks, force)
                         last_rc = recorded.tick
             report = _new_velocity(dvl, recorded.rx.dvl)
-            state = recorded.state if isinstance(recorded.state, dict) else None
+            state = summary_map(recorded.state, state_fields)
             if state is None:
                 continue
             rc_fresh = last_rc is not None and recorded.tick - last_rc <= rc_age
