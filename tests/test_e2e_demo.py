@@ -1,5 +1,6 @@
-"""`kpiod demo`: the daemon configuration it derives for a SITL, and one short run of the whole
-demo (processes, metrics, plots, exit code)."""
+"""`kpiod demo`: the daemon configuration it derives for a SITL, one short run of the whole
+demo (processes, metrics, plots, exit code), and the shipped controller flying the SITL's
+vehicle to a set-point over the real protocols."""
 
 from __future__ import annotations
 
@@ -51,3 +52,14 @@ def test_a_short_demo_flies_reports_the_metrics_and_exits_0(tmp_path, capsys):
     assert (tmp_path / "demo-errors.png").stat().st_size > 0
     assert (tmp_path / "demo-trajectory.png").stat().st_size > 0
     assert (tmp_path / "truth.npz").exists() and any((tmp_path / "recordings").iterdir())
+
+
+@pytest.mark.slow
+def test_the_shipped_controller_reaches_the_set_point_over_the_protocols(tmp_path):
+    # kpio-exact (etc/kpiod.toml's controller) and the shipped model, 2 s input delay in the
+    # SITL; the flight is counted in daemon ticks; success is design §9's on the SITL's truth:
+    # every axis within 0.1 m / 0.1 rad of the goal over the last 5 s, no failsafe
+    flight = demo.fly(tmp_path, "kpio-exact", 35.0, seed=0)
+    assert flight["daemon_exit"] == 0 and flight["sitl_exit"] == 0
+    metrics = demo.flight_metrics(tmp_path / "truth.npz", flight)
+    assert metrics.success, f"final errors {metrics.final_error}"
