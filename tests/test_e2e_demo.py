@@ -40,13 +40,15 @@ def test_the_demo_refuses_a_flight_longer_than_90_s(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_a_short_demo_flies_reports_the_metrics_and_exits_0(tmp_path, capsys):
+def test_a_short_demo_flies_reports_the_metrics_and_exits_1_short_of_the_set_point(tmp_path, capsys):
     parser = argparse.ArgumentParser()
     demo.add_arguments(parser)
     args = parser.parse_args(["--duration-s", "10", "--no-sim", "--controller", "pid",
                               "--out", str(tmp_path)])
-    assert demo.run(args) == 0
-    out = capsys.readouterr().out
+    assert demo.run(args) == 1  # 10 s of pid under a 2 s delay cannot settle a 2.6 m step
+    captured = capsys.readouterr()
+    assert "the set-point was not reached" in captured.err
+    out = captured.out
     assert "daemon exit 0" in out and "SITL exit 0" in out
     assert "demo (processes)" in out and "NRMSE" in out
     assert (tmp_path / "demo-errors.png").stat().st_size > 0
@@ -55,11 +57,12 @@ def test_a_short_demo_flies_reports_the_metrics_and_exits_0(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_the_shipped_controller_reaches_the_set_point_over_the_protocols(tmp_path):
+def test_the_shipped_controller_reaches_the_set_point_over_the_protocols(tmp_path, capsys):
     # kpio-exact (etc/kpiod.toml's controller) and the shipped model, 2 s input delay in the
     # SITL; the flight is counted in daemon ticks; success is design §9's on the SITL's truth:
     # every axis within 0.1 m / 0.1 rad of the goal over the last 5 s, no failsafe
-    flight = demo.fly(tmp_path, "kpio-exact", 35.0, seed=0)
-    assert flight["daemon_exit"] == 0 and flight["sitl_exit"] == 0
-    metrics = demo.flight_metrics(tmp_path / "truth.npz", flight)
-    assert metrics.success, f"final errors {metrics.final_error}"
+    parser = argparse.ArgumentParser()
+    demo.add_arguments(parser)
+    args = parser.parse_args(["--duration-s", "35", "--no-sim", "--out", str(tmp_path)])
+    assert demo.run(args) == 0, capsys.readouterr()
+    assert "demo (processes)   yes" in capsys.readouterr().out

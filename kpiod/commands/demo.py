@@ -14,9 +14,10 @@ the daemon (SIGTERM: neutral, release, exit 0) and the SITL (ground truth writte
 It prints the design §9 metrics of the flight on the simulator's TRUE state, the same task in
 `kpiod sim` (in-process, same plant delay and controller) and the comparison against the
 tolerances NRMSE ±0.02 and final error ±0.05 m per linear axis; it writes
-`<out>/demo-errors.png` and `<out>/demo-trajectory.png`. Whether the set-point was reached is
-reported, not judged: exit 0 when the run completed and both processes exited 0, 1 otherwise
-(2 for bad arguments). docs/demo.md has a sample output.
+`<out>/demo-errors.png` and `<out>/demo-trajectory.png`. Exit 0 on success: the run completed,
+both processes exited 0, the set-point was reached (design §9 on the true state) and, unless
+`--no-sim`, the flight agrees with `kpiod sim` within the tolerances; 1 otherwise, with the
+reason printed (2 for bad arguments). docs/demo.md has a sample output.
 
 The process harness (`SitlProcess`, `DaemonProcess`, `ControlClient`, `daemon_config`) is
 shared with the end-to-end tests (tests/test_e2e_*.py).
@@ -329,10 +330,16 @@ def run(args: argparse.Namespace) -> int:
           f"{flight['stop_ticks']} ticks), SITL exit {flight['sitl_exit']}")
     demo = flight_metrics(out / "truth.npz", flight)
     sim = None if args.no_sim else sim_metrics(args.controller, flight)
-    print_report(args.controller, flight, demo, sim)
+    agrees = print_report(args.controller, flight, demo, sim)
     for path in plot(out, flight, demo):
         print(f"plot: {path}")
-    return 0 if flight["daemon_exit"] == 0 and flight["sitl_exit"] == 0 else 1
+    failures = [why for ok, why in (
+        (flight["daemon_exit"] == 0 and flight["sitl_exit"] == 0, "a process exited non-zero"),
+        (demo.success, "the set-point was not reached"),
+        (agrees, "the flight and kpiod sim differ beyond the tolerances")) if not ok]
+    for why in failures:
+        print(f"kpiod demo: {why}", file=sys.stderr)
+    return 1 if failures else 0
 
 
 def fly(out: Path, controller: str, duration_s: float, seed: int) -> dict:
@@ -438,7 +445,9 @@ duration_s = {flight["duration_s"]}
     return result.metrics
 
 
-def print_report(controller: str, flight: dict, demo, sim) -> None:
+def print_report(controller: str, flight: dict, demo, sim) -> bool:
+    """Print the metrics table and the comparison; True unless the comparison with `kpiod sim`
+    (when run) is outside a tolerance."""
     print(f"\nTable-2 task 3 (shortened: step {TASK3_STEP[:3]} m, {flight['duration_s']:.0f} s), "
           f"controller {controller}, 2 s delay; metrics on the SITL's true state")
     rows = [("demo (processes)", demo)] + ([("kpiod sim", sim)] if sim is not None else [])
@@ -452,7 +461,7 @@ def print_report(controller: str, flight: dict, demo, sim) -> None:
         print(f"daemon state at tick {event['tick']}: {event['from']} → {event['to']} "
               f"({event['reason']})")
     if sim is None:
-        return
+        return True
     d_nrmse = abs((demo.nrmse or 0.0) - (sim.nrmse or 0.0))
     d_final = max(abs(a - b) for a, b in zip(demo.final_error[:3], sim.final_error[:3],
                                              strict=True))
@@ -460,6 +469,7 @@ def print_report(controller: str, flight: dict, demo, sim) -> None:
           f"{'within' if d_nrmse <= NRMSE_TOLERANCE else 'OUTSIDE'}; max |Δ final error| "
           f"{d_final:.3f} m (tolerance ±{FINAL_ERROR_TOLERANCE_M} m) "
           f"{'within' if d_final <= FINAL_ERROR_TOLERANCE_M else 'OUTSIDE'}")
+    return d_nrmse <= NRMSE_TOLERANCE and d_final <= FINAL_ERROR_TOLERANCE_M
 
 
 def _num(value, spec: str) -> str:
