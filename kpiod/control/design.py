@@ -45,11 +45,13 @@ class DiagonalGains:
     """A structured observer gain: κ on each measured component's own row, ℓ on its discrepancy.
 
     In closed loop on the simulated Heavy (docs/control.md) this beat the DARE gains, whose
-    cross-couplings through the lifted model amplify the heave and yaw model errors.
+    cross-couplings through the lifted model amplify the heave and yaw model errors. κ on the
+    velocities is 0.9 (docs/control.md item 8): the DVL corrects the model's small-force
+    velocity error faster (kpio on the 52 tests: 73 % → 90 % success on the true state).
     """
 
     k_pose: float = 0.7
-    k_velocity: float = 0.7
+    k_velocity: float = 0.9
     l_pose: float = 0.01
     l_velocity: float = 0.01
 
