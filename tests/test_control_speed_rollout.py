@@ -36,9 +36,14 @@ def test_a_rollout_of_several_rows_equals_repeated_model_steps(relift):
     U = rng.normal(0, 5, (steps, rows, 4))
     roll = LinearRollout(m, steps, rows) if not relift else ReliftedRollout(m, steps, rows,
                                                                           lift_with_d=False)
-    roll.commands[...] = U
-    roll.run(psi0, None)
-    got = roll.pose(eta0, None, np.zeros((rows, 8)))
+    roll.commands[...] = U.transpose(0, 2, 1)
+    if relift:
+        roll.nu0[...] = nu0.T  # the re-lifted rollout starts from ψᵛ(ν_0)
+    else:
+        roll.psi0[...] = psi0.T
+    roll.eta0[...] = eta0.T
+    roll.run(None)
+    got = roll.pose(None, np.zeros((rows, 8)))
     for i in range(rows):
         x = np.concatenate([eta0[i], psi0[i]])
         for j in range(steps):

@@ -4,10 +4,13 @@ Step time p50/p99/max (µs) of `Controller.step` + `commit` for each controller,
 chains at n ∈ {1, 2, 5, 10, 25, 50} with τ = 50 ticks, at the paper's sizes (N = 10: 2 RBFs,
 q = 8, m = 4); numpy bytes allocated per step (tracemalloc's numpy domain); the EDMD fit time on
 88,000 samples; and, in the same run, a naive reference chain (one matvec per link, fresh arrays
-each step) with the ratio. The paper-sized chains use the delayed innovation (eq. 20 as written:
-the issue's targets are stated for them); `shipped_step_us` times what the daemon runs — each
-controller built by `build_controller` from the packaged model (kpio and kpo: the propagated
-innovation, n = 10, h = 5). Timings are wall-clock on a shared machine: compare within a run.
+each step) with the ratio naive ÷ kpio of the step p50s, timed interleaved (`RATIO_ROUNDS`
+rounds, each timing both for `--steps` steps; the median of the rounds' ratios: a shared
+machine's load moves both alike within a round). The paper-sized chains use the delayed
+innovation (eq. 20 as written: the issue's targets are stated for them); `shipped_step_us`
+times what the daemon runs — each controller built by `build_controller` from the packaged
+model (kpio and kpo: the propagated innovation, n = 10, h = 5). Timings are wall-clock on a
+shared machine: compare within a run.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from kpiod import DT_S
 TAU = 50
 N_VALUES = (1, 2, 5, 10, 25, 50)
 STEPS = 2000
+RATIO_ROUNDS = 7
 ALL_VALID = np.ones(8, dtype=bool)
 
 
@@ -145,6 +149,16 @@ class NaiveChain:
         self.w = new
 
 
+def time_naive(naive: NaiveChain, steps: int, record: np.ndarray) -> float:
+    """The naive chain's step p50 (µs) over `steps` steps (times into record)."""
+    y, u = np.zeros(8), np.zeros(4)
+    for k in range(steps):
+        t0 = time.perf_counter_ns()
+        naive.step(y, u)
+        record[k] = time.perf_counter_ns() - t0
+    return percentiles(record)["p50"]
+
+
 def percentiles(ns: np.ndarray) -> dict:
     us = ns / 1000.0
     return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
@@ -158,7 +172,10 @@ def run(args) -> int:
     result = {"step_us": {}, "shipped_step_us": {}, "naive_step_us": {}, "numpy_bytes_per_step": {},
               "ratio_naive_over_kpio": {}}
     times = np.zeros(args.steps, dtype=np.int64)
+    kpio = {}
     for name, n, ctl in controllers(model):
+        if name == "kpio":
+            kpio[n] = ctl
         drive(ctl, 200)
         drive(ctl, args.steps, times)
         result["step_us"].setdefault(name, {})[str(n)] = percentiles(times)
@@ -169,16 +186,14 @@ def run(args) -> int:
         drive(ctl, 200)
         drive(ctl, args.steps, times)
         result["shipped_step_us"][name] = percentiles(times)
-    y, u = np.zeros(8), np.zeros(4)
     for n in N_VALUES:
-        naive = NaiveChain(model, n)
-        for k in range(args.steps):
-            t0 = time.perf_counter_ns()
-            naive.step(y, u)
-            times[k] = time.perf_counter_ns() - t0
-        result["naive_step_us"][str(n)] = percentiles(times)
-        result["ratio_naive_over_kpio"][str(n)] = (result["naive_step_us"][str(n)]["p50"]
-                                                   / result["step_us"]["kpio"][str(n)]["p50"])
+        naive, naive_p50, ratios = NaiveChain(model, n), [], []
+        for _ in range(RATIO_ROUNDS):
+            naive_p50.append(time_naive(naive, args.steps, times))
+            drive(kpio[n], args.steps, times)
+            ratios.append(naive_p50[-1] / percentiles(times)["p50"])
+        result["naive_step_us"][str(n)] = {"p50": float(np.median(naive_p50))}  # median of the rounds
+        result["ratio_naive_over_kpio"][str(n)] = float(np.median(ratios))
     result["fit_s_88k"] = bench_fit_88k()
     if args.json:
         print(json.dumps(result))
@@ -190,7 +205,7 @@ def run(args) -> int:
             print(f"{name:<11} shipped p50 {p['p50']:8.1f} µs  p99 {p['p99']:8.1f}  max {p['max']:8.1f}")
         for n, p in result["naive_step_us"].items():
             ratio = result["ratio_naive_over_kpio"][n]
-            print(f"naive chain n={n:<3} p50 {p['p50']:8.1f} µs  ({ratio:.1f}× kpio)")
+            print(f"naive chain n={n:<3} p50 {p['p50']:8.1f} µs  ({ratio:.1f}× kpio, interleaved)")
         print("numpy bytes per step:", result["numpy_bytes_per_step"])
         print(f"EDMD fit, 88,000 samples: {result['fit_s_88k']:.3f} s")
     return 0

@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from kpiod.control.angles import wrap_array
-from kpiod.control.batch import LiftedBatch, LinearRollout, ReliftedRollout
+from kpiod.control.batch import LinearBatch, LinearRollout, ReliftedBatch, ReliftedRollout
 from kpiod.control.ring import RingBuffer
 
 Q = 8
@@ -67,59 +67,68 @@ class ChainPredictor:
         self.N = 4 + nv
         self.n_e = self.N + (Q if integral else 0)
         gain = np.asarray(gain, dtype=float)
-        if gain.ndim == 2:
+        shared = gain.ndim == 2  # one gain for every link
+        if shared:
             gain = np.broadcast_to(gain, (n, *gain.shape))
         if gain.shape != (n, self.n_e, Q):
             raise ValueError(f"chain gain must be ({n}, {self.n_e}, {Q}) or ({self.n_e}, {Q}), "
                              f"got {gain.shape}")
         self.K = np.ascontiguousarray(gain)
         self.dt = float(model.dt_s)
-        self._y = np.zeros(Q)  # the tick's measurement
-        # states, one row per link
-        self.links = LiftedBatch(model, n, relift)
-        self.eta, self.psi = self.links.eta, self.links.psi
-        self.d = self.links.d  # zero and unused without the integral state
-        self.y_links = np.zeros((n, Q))  # C_e wᵢ[k] = [η, ν] of each link
+        # states, one column per link
+        self.links = links = ReliftedBatch(model, n) if relift else LinearBatch(model, n)
+        self.eta, self.d = links.eta, links.d  # d zero and unused without the integral state
+        # K₀'s rows for the links' corrections (those beyond K's, d of KPO: zero); a gain shared
+        # by every link is one product over all links, (n, 8)·K₀ᵀ
+        rows = links.correction_index
+        self._K_links = np.zeros((n, len(rows), Q))
+        self._K_links[:, rows < self.n_e] = self.K[:, rows[rows < self.n_e]]
+        self._K_shared_t = np.ascontiguousarray(self._K_links[0].T) if shared else None
+        # the measurement and the links' outputs C_e wᵢ[k] = [η, ν], stacked: row 0 is y
+        self._y_and_links = np.zeros((n + 1, Q))
+        self._y = self._y_and_links[0]
+        self.y_links = self._y_and_links[1:]
         self.history = RingBuffer(self.h + 1, (n, Q))  # C_e wᵢ over ticks k−h … k
         propagated = innovation == "propagated"
         self.commands = RingBuffer(self.tau + 1 if propagated else self.tau - self.h + 1, (4,))
-        self._lags = np.array([(n - 1 - i) * self.h for i in range(n)], dtype=np.intp)
+        lags = np.array([(n - 1 - i) * self.h for i in range(n)], dtype=np.intp)
+        self._link_commands = self.commands.reader(lags, links.commands, entry_axis=0)
         # propagated references: row i is link i−1's state (row 0 the measurement), rolled h
         # steps (velocity recursion, then the pose sum: `control/batch.py` Rollout); step j of
         # row i uses u[k − (n−i)h + j] (lag (n−i)h − j from the newest u[k])
         self.references = None
         if propagated:
-            self.references = (ReliftedRollout(model, self.h, n, lift_with_d=True) if relift
-                               else LinearRollout(model, self.h, n))
-        self._ref_lags = np.array([[(n - i) * self.h - j for i in range(n)] for j in range(self.h)],
-                                  dtype=np.intp).reshape(self.h, n)
-        self._ref_eta0 = np.zeros((n, 4))
-        self._ref_psi0 = np.zeros((n, nv))
-        self._measured_lift = obs.plan(self._y[np.newaxis, 4:8], self._ref_psi0[0:1])
-        self._ref_y = np.zeros((n, Q))
+            ref = self.references = (ReliftedRollout(model, self.h, n, lift_with_d=True) if relift
+                                     else LinearRollout(model, self.h, n))
+            ref_lags = np.array([[(n - i) * self.h - j for i in range(n)] for j in range(self.h)],
+                                dtype=np.intp).reshape(self.h, n)
+            self._ref_commands = self.commands.reader(ref_lags, ref.commands, entry_axis=1)
+            self._ref_start = ((ref.nu0, links.nu) if relift else (ref.psi0, links.psi))
+            self._measured_lift = None if relift else obs.plan(self._y[np.newaxis, 4:8], ref.psi0[:, 0:1].T)
+            self._ref_y = np.zeros((n, Q))
         # scratch
         self._mask = np.ones(Q)
         self._innov = np.zeros((n, Q))
-        self._innov3 = self._innov[:, :, None]
-        self._corr3 = np.zeros((n, self.n_e, 1))
-        self._corr = self._corr3[:, :, 0]
-        self._rot_conj = np.zeros(n, dtype=np.complex128)
-        self._innov_xy = self._innov[:, 0:2].view(np.complex128)[:, 0]
+        self._innov0 = self._innov[0]
+        self._innov3 = self._innov[:, :, np.newaxis]
         self._innov_yaw = self._innov[:, 3]
-        self._corr_xy = self._corr[:, 0:2].view(np.complex128)[:, 0]
-        self._corr_dxy = self._corr[:, self.N:self.N + 2].view(np.complex128)[:, 0] if integral else None
-        self._link_correction = self.links.correction[:, 0:self.n_e]
-        self._lift1 = np.zeros(nv)
+        self._innov_xy = self._innov[:, 0:2].view(np.complex128)[:, 0]
+        self._refs = self._y_and_links[:-1]
+        self._rot_conj = np.zeros(n, dtype=np.complex128)
+        self._corr = corr = np.zeros((n, len(rows)))
+        self._corr3 = corr[:, :, np.newaxis]
+        self._corr_t = corr.T
+        self._corr_pairs = [corr[:, 0:2].view(np.complex128)[:, 0]]  # η_xy, then d_xy (world frame)
+        if integral:
+            self._corr_pairs.append(corr[:, 2:4].view(np.complex128)[:, 0])
         self.prediction = self.y_links[n - 1]
         """ŷ[k+τ] = C_c z_n[k] (a view, updated in place)."""
 
     # --- life cycle -------------------------------------------------------------------------
     def reset(self, y, u0=None) -> None:
         """Start every link at the measured state y (8,), d = 0, history as if at rest."""
-        self.model.observables.lift(np.asarray(y[4:8], dtype=float), out=self._lift1)
-        self.eta[:] = y[0:4]
-        self.psi[:] = self._lift1
-        self.d[:] = 0.0
+        y = np.asarray(y, dtype=float)
+        self.links.start(y[0:4], y[4:8])
         self._refresh_outputs()
         self.history.fill(self.y_links)
         self.commands.fill(0.0 if u0 is None else u0)
@@ -133,41 +142,45 @@ class ChainPredictor:
     # --- the update k → k+1 (eq. 20) ----------------------------------------------------------
     def advance(self, u_applied) -> None:
         self.commands.push(u_applied)
-        self.commands.gather(self._lags, out=self.links.commands)
+        self._link_commands.read()
         innov = self._innov
-        if self.innovation == "delayed":
-            past = self.history.ago(self.h)  # C_e wᵢ[k−h]
-            np.subtract(past[0], self._y, out=innov[0])
-            np.subtract(past[1:], self.y_links[:-1], out=innov[1:])
+        if self.innovation == "delayed":  # C_e wᵢ[k−h] − C_e wᵢ₋₁[k] (w₀ = y)
+            np.subtract(self.history.ago(self.h), self._refs, out=innov)
         else:
             self._propagate_references()
             np.subtract(self.y_links, self._ref_y, out=innov)
         wrap_array(self._innov_yaw, out=self._innov_yaw)
-        np.multiply(innov[0], self._mask, out=innov[0])
-        rot = self.links.heading()  # horizontal pairs as x + iy: rotating by ψ is a product
+        np.multiply(self._innov0, self._mask, out=self._innov0)
+        links = self.links
+        rot = links.heading()  # horizontal pairs as x + iy: rotating by ψ is a product
         np.conjugate(rot, out=self._rot_conj)
         np.multiply(self._innov_xy, self._rot_conj, out=self._innov_xy)  # R(ψ)ᵀ: world → link
-        np.matmul(self.K, self._innov3, out=self._corr3)  # K₀ · innovation, every link at once
-        np.multiply(self._corr_xy, rot, out=self._corr_xy)  # T(ψ): back to world
-        if self.integral:
-            np.multiply(self._corr_dxy, rot, out=self._corr_dxy)
-        np.copyto(self._link_correction, self._corr)
-        self.links.step()
+        if self._K_shared_t is not None:  # K₀ · innovation, every link at once
+            np.dot(innov, self._K_shared_t, out=self._corr)
+        else:
+            np.matmul(self._K_links, self._innov3, out=self._corr3)
+        for pair in self._corr_pairs:
+            np.multiply(pair, rot, out=pair)  # T(ψ): back to world
+        np.copyto(links.correction, self._corr_t)
+        links.step()
         self._refresh_outputs()
         self.history.push(self.y_links)
 
     def _propagate_references(self) -> None:
         """Each link's reference: link i−1's current state (the measurement for link 1) rolled
         h model steps over the commands acting in between, with link i's own d."""
-        ref = self.references
-        self._ref_eta0[0] = self._y[0:4]
-        self._ref_eta0[1:] = self.eta[:-1]
-        self._measured_lift.run()  # ψᵛ(ν) of the measurement into row 0
-        self._ref_psi0[1:] = self.psi[:-1]
-        self.commands.gather(self._ref_lags, out=ref.commands)
+        ref, (start, state) = self.references, self._ref_start
+        np.copyto(ref.eta0[:, 0], self._y[0:4])
+        np.copyto(ref.eta0[:, 1:], self.eta[:, :-1])
+        if self._measured_lift is None:  # re-lifted: ψᵛ(ν) of every start
+            np.copyto(start[:, 0], self._y[4:8])
+        else:
+            self._measured_lift.run()  # ψᵛ(ν) of the measurement into row 0
+        np.copyto(start[:, 1:], state[:, :-1])
+        self._ref_commands.read()
         d = self.d if self.integral else None
-        ref.run(self._ref_psi0, d)
-        ref.pose(self._ref_eta0, d, self._ref_y)
+        ref.run(None if d is None else d[4:8])
+        ref.pose(None if d is None else d[0:4], self._ref_y)
 
     # --- helpers ------------------------------------------------------------------------------
     def _refresh_outputs(self) -> None:

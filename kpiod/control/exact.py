@@ -38,9 +38,12 @@ class ExactPredictor:
         self.prediction = np.zeros(8)
         """ŷ[k+τ] from the measurement of tick k (updated in place by `observe`)."""
         self.steps = T = max(tau_ticks - 1, 0)
-        self._rollout = (ReliftedRollout(model, T, 1, lift_with_d=False) if relift
-                         else LinearRollout(model, T, 1))
-        self._lags = np.arange(T - 1, -1, -1, dtype=np.intp)[:, None]  # step j: u[k−τ+1+j] = ago(T−1−j)
+        roll = self._rollout = (ReliftedRollout(model, T, 1, lift_with_d=False) if relift
+                                else LinearRollout(model, T, 1))
+        lags = np.arange(T - 1, -1, -1, dtype=np.intp)[:, None]  # step j: u[k−τ+1+j] = ago(T−1−j)
+        self._commands = self.commands.reader(lags, roll.commands, entry_axis=1)
+        links = self.observer.links
+        self._start = (roll.nu0, links.nu) if relift else (roll.psi0, links.psi)
         self._prediction_row = self.prediction[np.newaxis, :]
 
     def reset(self, y, u0=None) -> None:
@@ -55,11 +58,13 @@ class ExactPredictor:
             self.prediction[:] = obs.y_links[0]
             return
         obs.advance(self.commands.ago(self.tau - 1))  # u[k−τ] drives x[k] → x[k+1]
-        roll = self._rollout
-        self.commands.gather(self._lags, out=roll.commands)
-        d = obs.d[0:1] if obs.integral else None
-        roll.run(obs.psi[0:1], d)
-        roll.pose(obs.eta[0:1], d, self._prediction_row)
+        roll, (start, state) = self._rollout, self._start
+        self._commands.read()
+        np.copyto(start, state)
+        np.copyto(roll.eta0, obs.eta)
+        d = obs.d if obs.integral else None
+        roll.run(None if d is None else d[4:8])
+        roll.pose(None if d is None else d[0:4], self._prediction_row)
 
     def advance(self, u_applied) -> None:
         self.commands.push(u_applied)

@@ -1,7 +1,9 @@
 """Fixed-size ring buffers for the command history and each predictor link's history.
 
 Allocated once; `push` copies into the next slot. `ago(j)` is the entry pushed j pushes ago
-(0 = newest). `gather(lags, out)` fills `out[i] = ago(lags[i])` without allocating.
+(0 = newest). `reader(lags, out, entry_axis)` binds a fixed selection of lagged entries to an
+output array: each `read()` fills it by one take, with the flat indices tabulated once for every
+head position (no index arithmetic per tick, no allocation).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ class RingBuffer:
         self.depth = depth
         self.data = np.zeros((depth, *shape))
         self.head = 0
-        self._idx: dict[tuple[int, ...], np.ndarray] = {}  # index scratch per lag shape
+        self._slots = list(self.data)  # one view per slot, made once
 
     def fill(self, value) -> None:
         """Every entry = value (a reset: the history is as if `value` had always been pushed)."""
@@ -26,21 +28,43 @@ class RingBuffer:
         self.head = 0
 
     def push(self, value) -> None:
-        self.head = (self.head + 1) % self.depth
-        self.data[self.head] = value
+        self.head = head = (self.head + 1) % self.depth
+        np.copyto(self._slots[head], value)
 
     def slot(self, j: int) -> int:
         """Index into `data` of the entry pushed j pushes ago."""
         return (self.head - j) % self.depth
 
     def ago(self, j: int) -> np.ndarray:
-        return self.data[(self.head - j) % self.depth]
+        return self._slots[(self.head - j) % self.depth]
 
-    def gather(self, lags: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """out[i] = ago(lags[i]) for an integer array of lags, any shape (allocation-free after
-        the first use of each shape)."""
-        idx = self._idx.get(lags.shape)
-        if idx is None:
-            idx = self._idx[lags.shape] = np.zeros(lags.shape, dtype=np.intp)
-        np.subtract(self.head, lags, out=idx)
-        return np.take(self.data, idx, axis=0, out=out, mode="wrap")  # wrap: index mod depth
+    def reader(self, lags: np.ndarray, out: np.ndarray, entry_axis: int = -1) -> LaggedRead:
+        """A `LaggedRead` filling out with ago(lags[…]): lags any integer shape L, out of shape L
+        with the entry (1-D) inserted at `entry_axis`."""
+        return LaggedRead(self, lags, out, entry_axis)
+
+
+class LaggedRead:
+    """out[…, e, …] = ring.ago(lags[…])[e] by one `take` from the flat data (`read()`)."""
+
+    __slots__ = ("_ring", "_flat", "_table", "_out")
+
+    def __init__(self, ring: RingBuffer, lags: np.ndarray, out: np.ndarray, entry_axis: int):
+        size = ring.data[0].size
+        if ring.data.ndim != 2:
+            raise ValueError("a lagged read needs 1-D entries")
+        lags = np.asarray(lags, dtype=np.intp)
+        entry_axis %= lags.ndim + 1
+        heads = np.arange(ring.depth).reshape((-1,) + (1,) * lags.ndim)
+        slots = np.mod(heads - lags, ring.depth)[..., np.newaxis] * size + np.arange(size)
+        table = np.moveaxis(slots, -1, entry_axis + 1)
+        if table.shape[1:] != out.shape or not out.flags.c_contiguous:
+            raise ValueError(f"a lagged read of lags {lags.shape} fills a C-contiguous {table.shape[1:]}, "
+                             f"got {out.shape}")
+        self._ring = ring
+        self._flat = ring.data.reshape(-1)
+        self._table = list(np.ascontiguousarray(table))  # the flat indices for each head position
+        self._out = out
+
+    def read(self) -> np.ndarray:
+        return self._flat.take(self._table[self._ring.head], out=self._out, mode="clip")
