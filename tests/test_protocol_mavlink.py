@@ -294,3 +294,29 @@ def test_mavlink1_frames_are_understood():
     assert frame[0] == mavlink2.PROTOCOL_MARKER_V1
     msg = parse_one(frame)
     assert msg.get_type() == "HEARTBEAT" and msg.custom_mode == 19
+
+
+def _attributes(msg) -> dict:
+    """Every attribute of a decoded message, the header's as a dict."""
+    return {key: vars(value) if key == "_header" else value for key, value in vars(msg).items()}
+
+
+@pytest.mark.parametrize(("build", "kind", "fields"), DAEMON_FRAMES + VEHICLE_FRAMES)
+def test_parsed_messages_equal_pymavlinks_own_decode_in_every_attribute(build, kind, fields):
+    frame = build(daemon() if (build, kind, fields) in DAEMON_FRAMES else vehicle())
+    ours = parse_one(frame)
+    theirs = mavlink2.MAVLink(None).decode(bytearray(frame))
+    assert type(ours) is type(theirs)
+    assert _attributes(ours) == _attributes(theirs)
+    assert {k: type(v) for k, v in vars(ours).items()} == {k: type(v) for k, v in vars(theirs).items()}
+
+
+@pytest.mark.parametrize("channels", [override_motion_channels(PWM6), release_motion_channels(),
+                                      [0] * 18, [65535] * 18, [1500] * 6 + [0] * 12])
+def test_rc_override_frames_are_pymavlinks_own_bytes(channels):
+    ours, mav = daemon(), mavlink2.MAVLink(None, srcSystem=GCS_SYSTEM_ID,
+                                           srcComponent=ONBOARD_COMPUTER_COMPONENT_ID)
+    for seq in range(3):
+        mav.seq = seq
+        message = mavlink2.MAVLink_rc_channels_override_message(1, 190, *channels)
+        assert ours.rc_channels_override(1, 190, channels) == message.pack(mav)

@@ -17,9 +17,11 @@ import os
 os.environ["MAVLINK20"] = "1"
 
 import re  # noqa: E402
+import struct  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from enum import IntEnum  # noqa: E402
+from typing import NamedTuple  # noqa: E402
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
@@ -120,6 +122,42 @@ _V2_HEADER = 10
 _V1_HEADER = 6
 _CRC = 2
 _SIGNATURE = mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN
+_V2_FIELDS = struct.Struct("<BBBBBBHB")  # pymavlink's MAVLink2 header after the magic
+_V2_HEAD = struct.Struct("<BBBBBBBHB")  # the whole MAVLink2 header, as pymavlink packs it
+_CHECKSUM = struct.Struct("<H")
+_RC_OVERRIDE = mavlink2.MAVLink_rc_channels_override_message
+
+
+def _x25_crc16(data: bytes, crc: int) -> int:
+    """CRC-16/MCRF4XX of `data` continued from `crc`, through pymavlink's checksum class."""
+    checksum = mavlink2.x25crc()
+    checksum.crc = crc
+    checksum.accumulate(data)
+    return checksum.crc
+
+
+_crc16 = mavlink2.mcrf4xx if mavlink2.mcrf4xx is not None else _x25_crc16
+"""pymavlink's frame checksum (CRC-16/MCRF4XX, fastcrc's C when installed) as a function."""
+
+
+class _DecodePlan(NamedTuple):
+    """How pymavlink's `MAVLink.decode` turns one message id's payload into its message: the
+    class, its wire struct, its CRC extra byte, per field (in `fieldnames` order) the position
+    of its first wire value and its array length, and the fields that are text."""
+
+    msgtype: type
+    unpacker: struct.Struct
+    crc_extra: bytes
+    slots: tuple[tuple[int, int], ...]
+    text: tuple[int, ...]
+
+
+def _decode_plan(msgtype: type) -> _DecodePlan:
+    lengths = msgtype.lengths
+    slots = tuple((sum(lengths[:order]), lengths[order]) for order in msgtype.orders)
+    zeros = msgtype.unpacker.unpack(bytes(msgtype.unpacker.size))
+    text = tuple(i for i, (tip, _) in enumerate(slots) if isinstance(zeros[tip], bytes))
+    return _DecodePlan(msgtype, msgtype.unpacker, bytes([msgtype.crc_extra]), slots, text)
 
 
 class MavlinkCodec:
@@ -133,6 +171,7 @@ class MavlinkCodec:
     def __init__(self, source_system: int, source_component: int) -> None:
         self._mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self._buf = bytearray()
+        self._plans: dict[int, _DecodePlan] = {}
         self.stats = MavlinkStats()
 
     # --- wire ------------------------------------------------------------------------------
@@ -142,6 +181,18 @@ class MavlinkCodec:
         frame = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         return frame
+
+    def _frame(self, msgtype: type, payload: bytes) -> bytes:
+        """What `encode` makes of a message of `msgtype` whose wire payload is `payload` —
+        pymavlink's unsigned MAVLink2 framing (trailing zeros cut, at least one byte kept;
+        header, CRC with the id's extra byte) — without building the message object."""
+        mav, msg_id = self._mav, msgtype.id
+        body = payload.rstrip(b"\x00") or payload[:1]
+        frame = _V2_HEAD.pack(mavlink2.PROTOCOL_MARKER_V2, len(body), 0, 0, mav.seq, mav.srcSystem,
+                              mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16) + body
+        mav.seq = (mav.seq + 1) % 256
+        crc = _crc16(bytes([msgtype.crc_extra]), _crc16(frame[1:], 0xFFFF))
+        return frame + _CHECKSUM.pack(crc)
 
     def parse(self, data: bytes) -> list[MavlinkMessage]:
         """The messages completed by `data`; a partial frame waits for the next call."""
@@ -183,6 +234,9 @@ class MavlinkCodec:
         self.stats.garbage_bytes += 1
 
     def _decode(self, frame: bytearray) -> MavlinkMessage | None:
+        msg = self._decode_unsigned(frame)
+        if msg is not None:
+            return msg
         try:
             msg = self._mav.decode(frame)
         except mavlink2.MAVError:
@@ -192,6 +246,45 @@ class MavlinkCodec:
             self.stats.unknown_frames += 1
             self.stats.garbage_bytes += 1
             return None
+        return msg
+
+    def _decode_unsigned(self, frame: bytearray) -> MavlinkMessage | None:
+        """pymavlink's `MAVLink.decode` of an unsigned MAVLink2 frame of a known id with a good
+        CRC — the same message, fields and attributes — without its general checks (the codec
+        holds no signing key, so pymavlink accepts such a frame as it is); None for any other
+        frame, which pymavlink's own decode then judges."""
+        if frame[0] != mavlink2.PROTOCOL_MARKER_V2 or frame[2]:
+            return None
+        mlen, incompat, compat, seq, system, component, low, high = _V2_FIELDS.unpack_from(frame, 1)
+        if len(frame) != _V2_HEADER + mlen + _CRC:
+            return None
+        msg_id = low | high << 16
+        plan = self._plans.get(msg_id)
+        if plan is None:
+            msgtype = mavlink2.mavlink_map.get(msg_id)
+            if msgtype is None:
+                return None
+            plan = self._plans[msg_id] = _decode_plan(msgtype)
+        crc = _CHECKSUM.unpack_from(frame, _V2_HEADER + mlen)[0]
+        if crc != _crc16(plan.crc_extra, _crc16(frame[1 : _V2_HEADER + mlen], 0xFFFF)):
+            return None
+        size = plan.unpacker.size
+        payload = bytes(frame[_V2_HEADER : _V2_HEADER + min(mlen, size)])
+        values = plan.unpacker.unpack(payload + bytes(size - len(payload)))
+        fields = [values[tip] if length == 1 or isinstance(values[tip], bytes)
+                  else list(values[tip : tip + length]) for tip, length in plan.slots]
+        for i in plan.text:
+            fields[i] = fields[i].rstrip(b"\x00")
+        try:
+            msg = plan.msgtype(*fields)
+        except Exception:  # pymavlink's decode refuses it (with its own error)
+            return None
+        msg._signed = False
+        msg._msgbuf = frame
+        msg._payload = frame[6:-2]  # sic: pymavlink's decode keeps the payload from offset 6
+        msg._crc = crc
+        msg._header = mavlink2.MAVLink_header(msg_id, incompat, compat, mlen, seq, system,
+                                              component)
         return msg
 
     # --- what the daemon sends ---------------------------------------------------------------
@@ -216,11 +309,12 @@ class MavlinkCodec:
         `channels` with override_motion_channels() or release_motion_channels()."""
         if len(channels) != RC_OVERRIDE_CHANNELS:
             raise ValueError(f"expected {RC_OVERRIDE_CHANNELS} channels, got {len(channels)}")
-        for i, value in enumerate(channels):
-            _check_range(f"chan{i + 1}_raw", value, 0, 65535)
-        return self.encode(
-            mavlink2.MAVLink_rc_channels_override_message(target_system, target_component, *channels)
-        )
+        if not all(type(value) is int and 0 <= value <= 65535 for value in channels):
+            for i, value in enumerate(channels):
+                _check_range(f"chan{i + 1}_raw", value, 0, 65535)
+        payload = _RC_OVERRIDE.unpacker.pack(  # pymavlink's wire order for this id
+            *channels[:8], target_system, target_component, *channels[8:])
+        return self._frame(_RC_OVERRIDE, payload)
 
     def manual_control(
         self, x: int, y: int, z: int, r: int, target: int = AUTOPILOT_SYSTEM_ID, buttons: int = 0
