@@ -46,6 +46,8 @@ def _get(obj: dict[str, Any], key: str) -> Any:
 
 
 def _finite(key: str, value: Any) -> float:
+    if type(value) is float and math.isfinite(value):
+        return value  # the usual case: float(value) would be the same number
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise Rejected("bad_type", f"{key}={_describe(value)}")
     try:
