@@ -58,6 +58,9 @@ class ReaderStats:
 
 
 _HEAD = FRAME_HEAD.size
+_unpack_head = FRAME_HEAD.unpack_from
+_crc32 = zlib.crc32
+_new_frame = tuple.__new__  # a Frame from its six values without the named tuple's Python __new__
 
 
 class RecordingReader:
@@ -98,18 +101,19 @@ class RecordingReader:
     def _decode_at(self, pos: int) -> tuple[Frame, int] | str:
         """The frame starting at ``pos`` and its end offset, or why there is none there:
         "truncated" (runs past the end of the file) or "corrupt"."""
-        size = len(self._view)
+        view = self._view
+        size = len(view)
         if size - pos < _HEAD:
-            whole_sync = self._view[pos : pos + 2] == SYNC[: size - pos]
+            whole_sync = view[pos : pos + 2] == SYNC[: size - pos]
             return "truncated" if whole_sync else "corrupt"
-        sync, length, crc = FRAME_HEAD.unpack_from(self._view, pos)
+        sync, length, crc = _unpack_head(view, pos)
         if sync != SYNC or length > MAX_BODY_BYTES:
             return "corrupt"
         end = pos + _HEAD + length
         if end > size:
             return "truncated"
-        body = self._view[pos + _HEAD : end]
-        if zlib.crc32(body) != crc:
+        body = view[pos + _HEAD : end]
+        if _crc32(body) != crc:
             return "corrupt"
         try:
             fields = unpack_body(body)
@@ -121,7 +125,7 @@ class RecordingReader:
         if not (type(mono_ns) is int and type(tick) is int and type(channel) is int
                 and type(seq) is int):
             return "corrupt"
-        return Frame(mono_ns, tick, channel, seq, payload, pos), end
+        return _new_frame(Frame, (mono_ns, tick, channel, seq, payload, pos)), end
 
     def _next_frame(self, pos: int) -> tuple[Frame, int] | None:
         """The first complete, valid frame starting after ``pos``."""
@@ -134,7 +138,7 @@ class RecordingReader:
         return None
 
     def __iter__(self) -> Iterator[Frame]:
-        self.stats = ReaderStats(file_bytes=len(self._view), good_bytes=self._data_start)
+        self.stats = stats = ReaderStats(file_bytes=len(self._view), good_bytes=self._data_start)
         pos = self._data_start
         size = len(self._view)
         while pos < size:
@@ -143,15 +147,15 @@ class RecordingReader:
                 found = self._next_frame(pos)
                 if found is None:
                     if decoded == "truncated":
-                        self.stats.torn_tail = True
+                        stats.torn_tail = True
                     else:
-                        self.stats.bad_frames += 1
+                        stats.bad_frames += 1
                     return
-                self.stats.bad_frames += 1
+                stats.bad_frames += 1
                 decoded = found
             frame, pos = decoded
-            self.stats.frames += 1
-            self.stats.good_bytes = pos
+            stats.frames += 1
+            stats.good_bytes = pos
             yield frame
 
     def close(self) -> None:

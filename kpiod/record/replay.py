@@ -70,6 +70,8 @@ _RX_FIELD = {
     Channel.RX_TOPSIDE: "topside",
     Channel.RX_CTL: "ctl",
 }
+_TICK, _DROPOUT, _STATE, _TIMING = (int(c) for c in (Channel.TICK, Channel.DROPOUT, Channel.STATE,
+                                                     Channel.TIMING))
 _FLOAT = struct.Struct("<d")
 _ITEM_HEAD = struct.Struct("<BI")
 UNKNOWN_CHANNEL = "unknown"
@@ -178,8 +180,8 @@ class RecordedTicks:
         self.bad_frames = 0
         self.torn_tail = False
         self.incomplete_tick: int | None = None
-        self._next_seq: dict[int, int] = {}
-        self._last_tick_of: dict[int, int] = {}
+        self._channels: dict[int, tuple[int, int]] = {}
+        """Per channel: the next sequence number expected and the tick of its last frame."""
         self._spans: list[int] = []  # ticks of skipped spans not yet matched to a sequence gap
         self._dropouts: list[tuple[int, int]] = []
 
@@ -187,24 +189,29 @@ class RecordedTicks:
         group: RecordedTick | None = None
         previous: Frame | None = None
         signal: str | None = None
+        channels, add = self._channels, self._add
         for reader in self._readers:
             bad = 0
             for frame in reader:
+                channel, tick, seq = frame.channel, frame.tick, frame.seq
                 if reader.stats.bad_frames > bad:
                     bad = reader.stats.bad_frames
-                    starts_tick = frame.channel == Channel.TICK and previous is not None
-                    self._spans.append(previous.tick if starts_tick else frame.tick)
-                if frame.channel == Channel.DROPOUT:
+                    starts_tick = channel == _TICK and previous is not None
+                    self._spans.append(previous.tick if starts_tick else tick)
+                if channel == _DROPOUT:
                     self._dropout(frame.payload)
                     continue
-                self._sequence(frame)
+                last = channels.get(channel)
+                channels[channel] = (seq + 1, tick)
+                if last is not None and seq > last[0]:
+                    self._gap(channel, seq - last[0], last[1], tick)
                 previous = frame
-                if group is None or frame.tick != group.tick or frame.channel == Channel.TICK:
+                if group is None or tick != group.tick or channel == _TICK:
                     if group is not None:
                         signal = group.rx.signal
                         yield group
                     group = self._start(frame, group, signal)
-                self._add(group, frame)
+                add(group, channel, frame)
             self.bad_frames += reader.stats.bad_frames
             self.torn_tail = self.torn_tail or reader.stats.torn_tail
         if group is not None:
@@ -219,25 +226,26 @@ class RecordedTicks:
         """A new tick. Without its ``tick`` frame (lost), ``late`` is a jump of the tick number
         and ``signal`` is carried over: the shell's signal never clears."""
         late = before is not None and frame.tick - before.tick > 1
-        if frame.channel == Channel.TICK and isinstance(frame.payload, dict):
+        if frame.channel == _TICK and isinstance(frame.payload, dict):
             late = frame.payload.get("late") is True
             recorded = frame.payload.get("signal")
             signal = recorded if isinstance(recorded, str) else None
         return RecordedTick(frame.tick, frame.mono_ns, Rx(late=late, signal=signal),
                             {channel: [] for channel in COMPARED})
 
-    def _add(self, group: RecordedTick, frame: Frame) -> None:
-        channel, payload = frame.channel, frame.payload
-        if channel in _RX_FIELD:
+    def _add(self, group: RecordedTick, channel: int, frame: Frame) -> None:
+        payload = frame.payload
+        outputs = group.outputs.get(channel)
+        if outputs is not None:
+            outputs.append(payload)
+        elif channel in _RX_FIELD:
             if isinstance(payload, bytes):
                 getattr(group.rx, _RX_FIELD[channel]).append(payload)
             else:
                 self.lost.append(LostFrames(frame.tick, _name(channel), 1, "malformed"))
-        elif channel in group.outputs:
-            group.outputs[channel].append(payload)
-        elif channel == Channel.STATE:
+        elif channel == _STATE:
             group.state = payload
-        elif channel == Channel.TIMING:
+        elif channel == _TIMING:
             group.complete = True
 
     def _dropout(self, payload: Any) -> None:
@@ -246,23 +254,16 @@ class RecordedTicks:
             if isinstance(first, int) and isinstance(last, int):
                 self._dropouts.append((first, last))
 
-    def _sequence(self, frame: Frame) -> None:
-        """Book a sequence gap on the frame's channel: corrupt spans first (exact tick), then
-        writer dropouts, else the earliest tick the gap can belong to."""
-        channel = frame.channel
-        expected = self._next_seq.get(channel)
-        earliest = self._last_tick_of.get(channel, frame.tick)
-        self._next_seq[channel] = frame.seq + 1
-        self._last_tick_of[channel] = frame.tick
-        if expected is None or frame.seq <= expected:
-            return
-        missing = frame.seq - expected
-        for tick in [t for t in self._spans if earliest <= t <= frame.tick][:missing]:
-            self._spans.remove(tick)
-            self.lost.append(LostFrames(tick, _name(channel), 1, "corrupt"))
+    def _gap(self, channel: int, missing: int, earliest: int, tick: int) -> None:
+        """Book ``missing`` frames of ``channel`` lost between ticks ``earliest`` and ``tick``
+        (a sequence gap): corrupt spans first (exact tick), then writer dropouts, else the
+        earliest tick the gap can belong to."""
+        for span in [t for t in self._spans if earliest <= t <= tick][:missing]:
+            self._spans.remove(span)
+            self.lost.append(LostFrames(span, _name(channel), 1, "corrupt"))
             missing -= 1
         if missing:
-            dropped = [max(a, earliest) for a, b in self._dropouts if a <= frame.tick and b >= earliest]
+            dropped = [max(a, earliest) for a, b in self._dropouts if a <= tick and b >= earliest]
             cause = "dropout" if dropped else "gap"
             self.lost.append(LostFrames(dropped[0] if dropped else earliest, _name(channel), missing,
                                         cause))
@@ -456,13 +457,14 @@ class OutputDigest:
 
 class WhatIfTrace:
     """Per-tick rows of a what-if replay: ``core.summary`` (named by `SUMMARY_FIELDS`) and the
-    recorded command's ``u_req_*`` (named by ``command_fields``, the recording's)."""
+    recorded command's ``u_req_*`` (named by ``command_fields``, the recording's). A tick keeps
+    the bytes of both; `metrics` decodes them all at once."""
 
     _U_REQ = ("u_req_x", "u_req_y", "u_req_z", "u_req_n")
 
     def __init__(self, command_fields: tuple[str, ...]) -> None:
-        self.rows: list[np.ndarray] = []
-        self.recorded_u_req: list[list[float]] = []
+        self._rows: list[bytes] = []
+        self._recorded_commands: list[Any] = []
         self.failsafes: list[dict[str, Any]] = []
         self._at = {name: i for i, name in enumerate(SUMMARY_FIELDS)}
         recorded_at = {name: i for i, name in enumerate(command_fields)}
@@ -470,12 +472,19 @@ class WhatIfTrace:
         self._command_count = len(command_fields)
 
     def add(self, core: Core, recorded_command: list[Any], events: list[dict]) -> None:
-        self.rows.append(core.summary.copy())
-        values = summary_values(recorded_command[0], self._command_count) if recorded_command \
-            else None
-        self.recorded_u_req.append([math.nan if values is None or i is None else values[i]
-                                    for i in self._recorded_u_req])
-        self.failsafes += [e for e in events if e.get("event") == "failsafe"]
+        self._rows.append(core.summary.tobytes())
+        self._recorded_commands.append(recorded_command[0] if recorded_command else None)
+        if events:
+            self.failsafes += [e for e in events if e.get("event") == "failsafe"]
+
+    def recorded_u_req(self) -> list[list[float]]:
+        """Per tick, the recorded command's u_req (NaN where it is missing or unreadable)."""
+        out = []
+        for payload in self._recorded_commands:
+            values = None if payload is None else summary_values(payload, self._command_count)
+            out.append([math.nan if values is None or i is None else values[i]
+                        for i in self._recorded_u_req])
+        return out
 
     def _columns(self, table: np.ndarray, prefix: str, names: tuple[str, ...]) -> np.ndarray:
         return table[:, [self._at[prefix + n] for n in names]]
@@ -487,7 +496,7 @@ class WhatIfTrace:
         pose_names, state_names = ("x", "y", "z", "psi"), ("x", "y", "z", "psi", "u", "v", "w", "r")
         out: dict[str, Any] = {
             "controller": core.controller.name,
-            "ticks": len(self.rows),
+            "ticks": len(self._rows),
             "engaged_ticks": 0,
             "setpoint": None,
             "prediction_rmse": None,
@@ -497,9 +506,9 @@ class WhatIfTrace:
                           for e in self.failsafes],
             "open_loop": True,
         }
-        if not self.rows:
+        if not self._rows:
             return out
-        table = np.array(self.rows)
+        table = np.frombuffer(b"".join(self._rows), dtype="<f8").reshape(len(self._rows), -1)
         tick = self._columns(table, "", ("tick",))[:, 0]
         engaged = self._columns(table, "", ("engaged",))[:, 0] > 0.5
         y = self._columns(table, "y_", state_names)
@@ -517,7 +526,7 @@ class WhatIfTrace:
             out["prediction_rmse"] = prediction_rmse(prediction, y, tau, use)
         if engaged.any():
             out["command_rms"] = np.sqrt(np.mean(u_req[engaged] ** 2, axis=0)).tolist()
-            change = u_req[engaged] - np.array(self.recorded_u_req)[engaged]
+            change = u_req[engaged] - np.array(self.recorded_u_req())[engaged]
             out["command_rms_change_vs_recorded"] = np.sqrt(np.mean(change ** 2, axis=0)).tolist()
             out["setpoint"] = _last_step_metrics(tick, core.dt, engaged, y[:, :4], ref,
                                                  self.failsafes)
