@@ -188,6 +188,8 @@ class RcActuator:
             k_h += self._alloc_k[i] * horizontal_forces[i]
             m_h += self._alloc_m[i] * horizontal_forces[i]
         o = -thr  # vertical motors' throttle factor is −1
+        thrust, moment = self._thruster_force, self._hold_moment
+        ends: tuple[float, float] | None = None
         outputs = []
         for target, terms in ((-k_h, self._hold_terms[_ROLL]), (-m_h, self._hold_terms[_PITCH])):
             if abs(target) < 1e-9:  # nothing to hold: stay in the middle of the deadband
@@ -195,16 +197,18 @@ class RcActuator:
                 continue
 
             # the moment is increasing and piecewise linear in p: Illinois regula falsi
+            if ends is None:  # both columns start at p = ±1: outputs o ∓ 1 and o ± 1
+                ends = (thrust(o - 1.0), thrust(o + 1.0))
             a, b = -1.0, 1.0
-            fa = self._hold_residual(a, o, terms, target)
-            fb = self._hold_residual(b, o, terms, target)
+            fa = moment(ends[1], ends[0], terms, target)
+            fb = moment(ends[0], ends[1], terms, target)
             if fa >= 0.0 or fb <= 0.0:  # beyond what the verticals can hold: saturate
                 outputs.append(a if fa >= 0.0 else b)
                 continue
             c = 0.0
             for _ in range(8):
                 c = b - fb * (b - a) / (fb - fa)
-                fc = self._hold_residual(c, o, terms, target)
+                fc = moment(thrust(o - c), thrust(o + c), terms, target)
                 if abs(fc) < 1e-3:
                     break
                 if fc * fb < 0.0:
@@ -215,12 +219,14 @@ class RcActuator:
             outputs.append(c)
         return outputs[0], outputs[1]
 
-    def _hold_residual(self, p: float, o: float, terms: tuple, target: float) -> float:
+    @staticmethod
+    def _hold_moment(minus: float, plus: float, terms: tuple, target: float) -> float:
         """The verticals' moment (N·m) for hold output p around throttle output o, minus the
-        moment to cancel: a vertical with factor ±1 sees output o ± p, so two T200 lookups serve
-        all four (summed in thruster order, from +0, as the full sum)."""
+        moment to cancel, from the two thruster forces (N) a vertical can see: `minus` at output
+        o − p (factor −1), `plus` at o + p (factor +1); summed in thruster order, from +0, as
+        the full sum."""
         a5, a6, a7, a8, i5, i6, i7, i8 = terms
-        force = (self._thruster_force(o - p), self._thruster_force(o + p))
+        force = (minus, plus)
         return 0.0 + a5 * force[i5] + a6 * force[i6] + a7 * force[i7] + a8 * force[i8] - target
 
     # --- inverse ---------------------------------------------------------------------------
