@@ -112,7 +112,7 @@ class StoredAppliedCascade(Cascade):
 
     def commit(self, applied, saturated) -> None:
         super().commit(applied, saturated)
-        self._u_prev[:] = applied
+        self._u_prev = [float(a) for a in applied]
 
 
 def hover_with_deadband(cascade: Cascade, ticks: int = 3000) -> float:

@@ -1,8 +1,9 @@
 """`kpiod bench [--json]` — controller step time, allocation and EDMD fit time, measured.
 
-Step time p50/p99/max (µs) of `Controller.step` + `commit` for each controller, and for the
-chains at n ∈ {1, 2, 5, 10, 25, 50} with τ = 50 ticks, at the paper's sizes (N = 10: 2 RBFs,
-q = 8, m = 4); numpy bytes allocated per step (tracemalloc's numpy domain); the EDMD fit time on
+Step time p50/p99/max (µs) of `Controller.step` + `commit` (over `STEP_ROUNDS` rounds that
+time every case in turn, so that a burst of load on a shared machine falls on all cases alike)
+for each controller, and for the chains at n ∈ {1, 2, 5, 10, 25, 50} with τ = 50 ticks, at the
+paper's sizes (N = 10: 2 RBFs, q = 8, m = 4); numpy bytes allocated per step (tracemalloc's numpy domain); the EDMD fit time on
 88,000 samples; and, in the same run, a naive reference chain (one matvec per link, fresh arrays
 each step) with the ratio naive ÷ kpio of the step p50s, timed interleaved (`RATIO_ROUNDS`
 rounds, each timing both for `--steps` steps; the median of the rounds' ratios: a shared
@@ -26,6 +27,8 @@ from kpiod import DT_S
 TAU = 50
 N_VALUES = (1, 2, 5, 10, 25, 50)
 STEPS = 2000
+STEP_ROUNDS = 5
+"""Timed rounds of every case, interleaved; the percentiles are over all rounds' steps."""
 RATIO_ROUNDS = 7
 ALL_VALID = np.ones(8, dtype=bool)
 
@@ -172,20 +175,24 @@ def run(args) -> int:
     result = {"step_us": {}, "shipped_step_us": {}, "naive_step_us": {}, "numpy_bytes_per_step": {},
               "ratio_naive_over_kpio": {}}
     times = np.zeros(args.steps, dtype=np.int64)
-    kpio = {}
-    for name, n, ctl in controllers(model):
-        if name == "kpio":
-            kpio[n] = ctl
+    cases = [(("step_us", name, str(n)), ctl) for name, n, ctl in controllers(model)]
+    cases += [(("shipped_step_us", name, None), ctl) for name, ctl in shipped_controllers()]
+    kpio = {int(key[2]): ctl for key, ctl in cases if key[:2] == ("step_us", "kpio")}
+    for key, ctl in cases:
         drive(ctl, 200)
-        drive(ctl, args.steps, times)
-        result["step_us"].setdefault(name, {})[str(n)] = percentiles(times)
-        if name in ("kpio", "kpo") and n not in (10,):
-            continue
-        result["numpy_bytes_per_step"][name] = numpy_bytes_per_step(ctl, 2000)[0]
-    for name, ctl in shipped_controllers():
-        drive(ctl, 200)
-        drive(ctl, args.steps, times)
-        result["shipped_step_us"][name] = percentiles(times)
+        if key[0] == "step_us" and (key[1] not in ("kpio", "kpo") or key[2] == "10"):
+            result["numpy_bytes_per_step"][key[1]] = numpy_bytes_per_step(ctl, 2000)[0]
+    pooled = {key: [] for key, _ in cases}
+    for _ in range(STEP_ROUNDS):  # interleaved: a burst of load on the machine hits every case
+        for key, ctl in cases:
+            drive(ctl, args.steps, times)
+            pooled[key].append(times.copy())
+    for (table, name, n), rounds in pooled.items():
+        figures = percentiles(np.concatenate(rounds))
+        if n is None:
+            result[table][name] = figures
+        else:
+            result[table].setdefault(name, {})[n] = figures
     for n in N_VALUES:
         naive, naive_p50, ratios = NaiveChain(model, n), [], []
         for _ in range(RATIO_ROUNDS):

@@ -12,6 +12,8 @@ import math
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
+_PI_0D = np.array(math.pi)  # 0-d arrays: a Python float operand is converted on every call
+_TWO_PI_0D = np.array(TWO_PI)
 
 
 def wrap(angle: float) -> float:
@@ -24,6 +26,6 @@ def wrap(angle: float) -> float:
 
 def wrap_array(angles: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Element-wise `wrap` into `out` (allocation-free when `out` is given): π − ((π − a) mod 2π)."""
-    out = np.subtract(math.pi, angles, out=out)
-    np.mod(out, TWO_PI, out=out)
-    return np.subtract(math.pi, out, out=out)
+    out = np.subtract(_PI_0D, angles, out=out)
+    np.mod(out, _TWO_PI_0D, out=out)
+    return np.subtract(_PI_0D, out, out=out)

@@ -67,7 +67,7 @@ class Cascade:
         self.gains = gains
         self.dt = dt_s
         self.velocity_ref = np.zeros(4)  # uᵇ: the outer loop's clamped body-velocity demand
-        self._u_prev = np.zeros(4)  # u[k−1]: the request, or the applied command where it saturated
+        self._u_prev = [0.0] * 4  # u[k−1]: the request, or the applied command where it saturated
         self._u_req = [0.0] * 4  # this tick's request
         self._saturated = [False] * 4
         self._pose_prev = [0.0] * 4  # ŷᵖ[k−1]
@@ -78,14 +78,14 @@ class Cascade:
 
     def reset(self, applied=None) -> None:
         """Bumpless (re)start: the next step continues from `applied` (default neutral)."""
-        self._u_prev[:] = 0.0 if applied is None else applied
+        self._u_prev = [0.0] * 4 if applied is None else [float(a) for a in applied]
         self._saturated = [False] * 4
         self._fresh = True
 
     def step(self, ref, y_hat, out: np.ndarray) -> np.ndarray:
         g, dt = self.gains, self.dt
-        pose = [float(y_hat[i]) for i in range(4)]
-        nu = [float(y_hat[4 + i]) for i in range(4)]
+        y = y_hat.tolist()  # plain floats: cheaper than eight numpy scalar reads
+        pose, nu = y[:4], y[4:8]
         if self._fresh:
             self._pose_prev = pose[:]
             self._nu_prev = nu[:]
@@ -114,7 +114,7 @@ class Cascade:
             e = ub[i] - nu[i]
             e_prev = e if self._fresh else self._e_v_prev[i]
             integral = g.ki_vel[i] * dt * e
-            u_prev = float(self._u_prev[i])
+            u_prev = self._u_prev[i]
             if self._saturated[i] and integral * u_prev > 0.0:
                 integral = 0.0  # the actuator is at its limit in this direction: do not wind up
             du = (g.kp_vel[i] * (e - e_prev) + integral
@@ -138,6 +138,7 @@ class Cascade:
         saturating (the T200 deadband's jump to the smallest thrust, the attitude hold's heave
         coupling) is not windup, and storing it would shift the command by that amount every tick.
         """
+        applied, saturated = applied.tolist(), saturated.tolist()
         for i in range(4):
             self._saturated[i] = bool(saturated[i])
             self._u_prev[i] = applied[i] if self._saturated[i] else self._u_req[i]
