@@ -1,17 +1,17 @@
 """`kpiod bench [--json]` — controller step time, allocation and EDMD fit time, measured.
 
-Step time p50/p99/max (µs) of `Controller.step` + `commit` (over `STEP_ROUNDS` rounds that
-time every case in turn, so that a burst of load on a shared machine falls on all cases alike)
-for each controller, and for the chains at n ∈ {1, 2, 5, 10, 25, 50} with τ = 50 ticks, at the
+Step time p50/p99/max (µs) of `Controller.step` + `commit` (over `STEP_ROUNDS` rounds that time
+every case in turn, so that a burst of load on a shared machine falls on all cases alike) for
+each controller, and for the chains at n ∈ {1, 2, 5, 10, 25, 50} with τ = 50 ticks, at the
 paper's sizes (N = 10: 2 RBFs, q = 8, m = 4); numpy bytes allocated per step (tracemalloc's
 numpy domain); the EDMD fit time on 88,000 samples; and, in the same run, a naive reference
-chain (one matvec per link, fresh arrays each step) with the ratio naive ÷ kpio of the step p50s, timed interleaved (`RATIO_ROUNDS`
-rounds, each timing both for `--steps` steps; the median of the rounds' ratios: a shared
-machine's load moves both alike within a round). The paper-sized chains use the delayed
-innovation (eq. 20 as written: the issue's targets are stated for them); `shipped_step_us`
-times what the daemon runs — each controller built by `build_controller` from the packaged
-model (kpio and kpo: the propagated innovation, n = 10, h = 5). Timings are wall-clock on a
-shared machine: compare within a run.
+chain (one matvec per link, fresh arrays each step) with the ratio naive ÷ kpio of the step
+p50s, timed interleaved (`RATIO_ROUNDS` rounds, each timing both for `--steps` steps; the median
+of the rounds' ratios: a shared machine's load moves both alike within a round). The paper-sized
+chains use the delayed innovation (eq. 20 as written: the issue's targets are stated for them);
+`shipped_step_us` times what the daemon runs — each controller built by `build_controller` from
+the packaged model (kpio and kpo: the propagated innovation, n = 10, h = 5). Timings are wall-
+clock on a shared machine: compare within a run.
 """
 
 from __future__ import annotations
