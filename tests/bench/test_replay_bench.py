@@ -32,10 +32,17 @@ PERIOD_NS = 40_000_000
 
 @pytest.mark.parametrize("controller", [None, "pid", "kpo", "kpio", "kpio-exact"])
 def test_bench_replay_throughput(benchmark, controller):
-    result = benchmark.pedantic(replay, (NOMINAL,), {"controller": controller}, rounds=3,
-                                iterations=1)
-    benchmark.extra_info["ticks_per_s"] = result.ticks_per_s
-    print(f"\nreplay {controller or 'bit-for-bit (kpo)'}: {result.ticks_per_s:.0f} ticks/s")
+    rates = []
+
+    def one_replay():
+        result = replay(NOMINAL, controller=controller)
+        rates.append(result.ticks_per_s)
+        return result
+
+    benchmark.pedantic(one_replay, rounds=5, iterations=1)
+    benchmark.extra_info["ticks_per_s"] = rates
+    print(f"\nreplay {controller or 'bit-for-bit (kpo)'}: best {max(rates):.0f}, median "
+          f"{float(np.median(rates)):.0f} ticks/s over {len(rates)} rounds")
 
 
 def shell_step_ns(recording: bool, tmp_path: Path) -> np.ndarray:
