@@ -329,7 +329,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"daemon exit {flight['daemon_exit']} (SIGTERM → done in "
           f"{flight['stop_ticks']} ticks), SITL exit {flight['sitl_exit']}")
     demo = flight_metrics(out / "truth.npz", flight)
-    sim = None if args.no_sim else sim_metrics(args.controller, flight)
+    sim = None if args.no_sim else sim_metrics(args.controller, flight, args.seed)
     agrees = print_report(args.controller, flight, demo, sim)
     for path in plot(out, flight, demo):
         print(f"plot: {path}")
@@ -415,9 +415,11 @@ def flight_metrics(truth_path: Path, flight: dict):
                             failsafe=failsafes[0]["to"] if failsafes else None)
 
 
-def sim_metrics(controller: str, flight: dict):
+def sim_metrics(controller: str, flight: dict, seed: int):
     """The same task in the in-process closed loop (`kpiod sim`): the SITL's start pose,
-    2 s plant delay, the same controller and duration. None if it could not run."""
+    2 s plant delay, the same controller and duration, and the SITL's sensor seed (so both
+    vehicles' A50s carry the same per-run scale error: the drift it causes is not the
+    protocols' doing). None if it could not run."""
     from kpiod.config import PACKAGED_MODEL
     from kpiod.model.modelfile import load_model
     from kpiod.sim.closed_loop import run_task
@@ -428,7 +430,7 @@ def sim_metrics(controller: str, flight: dict):
     start4 = (start[0], start[1], start[2], start[5])
     goal = [s + d for s, d in zip(start4, TASK3_STEP, strict=True)]
     text = f"""name = "demo"
-seed = 1
+seed = {seed}
 [plant]
 delay_s = {SimConfig().delay_s}
 [controller]
