@@ -70,15 +70,26 @@ def shell_step_ns(recording: bool, tmp_path: Path) -> np.ndarray:
     return np.array(durations[50:])  # after the start-up and the first allocations
 
 
-def test_bench_tick_cost_with_and_without_recording(benchmark, tmp_path):
-    def both():
-        return shell_step_ns(False, tmp_path / "off"), shell_step_ns(True, tmp_path / "on")
+TICK_COST_ROUNDS = 6
 
-    (tmp_path / "off").mkdir()
-    (tmp_path / "on").mkdir()
-    off, on = benchmark.pedantic(both, rounds=1, iterations=1)
-    for name, values in (("recording off", off), ("recording on", on)):
-        p50, p99 = np.percentile(values, [50, 99]) / 1e3
-        benchmark.extra_info[name] = {"p50_us": p50, "p99_us": p99}
-        print(f"\nShell.step, {name}: p50 {p50:.0f} µs, p99 {p99:.0f} µs, max "
-              f"{values.max() / 1e3:.0f} µs")
+
+def test_bench_tick_cost_with_and_without_recording(benchmark, tmp_path):
+    """Rounds alternate off and on; per round the p50 of each and their ratio, then the median
+    ratio over the rounds (a burst of load on a shared machine hits one round, not the figure)."""
+    rounds = []
+
+    def both():
+        k = len(rounds)
+        off_dir, on_dir = tmp_path / f"off{k}", tmp_path / f"on{k}"
+        off_dir.mkdir()
+        on_dir.mkdir()
+        rounds.append((shell_step_ns(False, off_dir), shell_step_ns(True, on_dir)))
+
+    benchmark.pedantic(both, rounds=TICK_COST_ROUNDS, iterations=1)
+    p50s = np.array([[np.percentile(off, 50), np.percentile(on, 50)] for off, on in rounds]) / 1e3
+    ratios = p50s[:, 1] / p50s[:, 0]
+    benchmark.extra_info["p50_us_off_on"] = p50s.tolist()
+    print("\nShell.step p50, recording off / on, per round (µs): "
+          + ", ".join(f"{a:.0f}/{b:.0f}" for a, b in p50s)
+          + f"\nrecording on ÷ off: median {float(np.median(ratios)):.3f}, best {ratios.min():.3f}; "
+          f"best p50s {p50s[:, 0].min():.0f} / {p50s[:, 1].min():.0f} µs")
