@@ -1,15 +1,12 @@
-"""The batched rollout (velocity recursion, then the pose sum) equals the model's own steps, and
-the chain's propagated form keeps no numpy block per tick (small blocks included)."""
+"""The batched rollout (velocity recursion, then the pose sum) equals the model's own steps (the
+allocation checks of every predictor form are in test_control_speed_batch.py)."""
 
 from __future__ import annotations
-
-import tracemalloc
 
 import numpy as np
 import pytest
 
 from kpiod.control.batch import LinearRollout, ReliftedRollout
-from kpiod.control.chain import ChainPredictor
 from kpiod.model.koopman import KoopmanModel
 from kpiod.model.observables import HYDRO_TERMS, Observables
 
@@ -49,31 +46,3 @@ def test_a_rollout_of_several_rows_equals_repeated_model_steps(relift):
         for j in range(steps):
             m.step(x, U[j, i], out=x, relift=relift)
         np.testing.assert_allclose(got[i], x[:8], rtol=1e-12, atol=1e-12)
-
-
-def test_the_propagated_chain_keeps_no_numpy_block_per_tick():
-    m = model()
-    K = np.zeros((m.N + 8, 8))
-    K[:8, :8] = 0.05 * np.eye(8)
-    chain = ChainPredictor(m, K, 10, 5, relift=True, innovation="propagated")
-    y, valid, u = np.full(8, 0.1), np.ones(8, dtype=bool), np.array([3.0, -1.0, 0.5, 0.2])
-    chain.reset(y, u)
-    domain = [tracemalloc.DomainFilter(True, np.lib.tracemalloc_domain)]
-
-    def blocks():
-        stats = tracemalloc.take_snapshot().filter_traces(domain).statistics("filename")
-        return sum(s.count for s in stats)
-
-    for _ in range(5):
-        chain.observe(y, valid)
-        chain.advance(u)
-    tracemalloc.start()
-    try:
-        before = blocks()
-        for _ in range(20):
-            chain.observe(y, valid)
-            chain.advance(u)
-        after = blocks()
-    finally:
-        tracemalloc.stop()
-    assert after == before
