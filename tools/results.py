@@ -223,11 +223,17 @@ def table2(results) -> list[str]:
     return lines + [""]
 
 
-def table52(results) -> list[str]:
+def _groups_52(results) -> dict[str, list]:
+    """The 52 tests' reports by controller label (pid without delay apart)."""
     groups: dict[str, list] = {}
     for j, r, _, _ in results:
         if j.group.startswith("52"):
             groups.setdefault(_label(j), []).append(r)
+    return groups
+
+
+def table52(results) -> list[str]:
+    groups = _groups_52(results)
     lines = ["## The 52 set-point tests (scenarios/paper_52.toml, 120 s each)", "",
              "Means over the successful tests, as the paper averages its 52. Success is judged on "
              "the true state; \"on the estimate\" judges the same runs on the vehicle's own "
@@ -265,13 +271,8 @@ def agreement(results) -> list[str]:
     """The paper's qualitative findings (kpo worse than kpio; pid unable to finish the tasks
     that move x, y or yaw) checked against the 52 tests."""
     tasks = load_scenario(SCENARIOS / "paper_52.toml").tasks
-    moves_xy_yaw = {t.name for t in tasks
-                    if any(abs(g - s) > 1e-6 for g, s, a in zip(t.goal, t.start, range(4), strict=True)
-                           if a != 2)}
-    groups: dict[str, list] = {}
-    for j, r, _, _ in results:
-        if j.group == "52":
-            groups.setdefault(j.kind, []).append(r)
+    moves_xy_yaw = {t.name for t in tasks if any(abs(t.goal[a] - t.start[a]) > 1e-6 for a in (0, 1, 3))}
+    groups = _groups_52(results)
     lines = ["## The paper's qualitative findings, checked", ""]
     if "kpio" in groups and "kpo" in groups:
         (s_i, _, sse_i, *_), (s_o, _, sse_o, *_) = _means(groups["kpio"]), _means(groups["kpo"])

@@ -19,7 +19,7 @@ from kpiod import DT_S
 from kpiod.config import PACKAGED_MODEL
 from kpiod.control.actuator import RcActuator
 from kpiod.model.modelfile import load_model
-from kpiod.sim.closed_loop import _pwm6
+from kpiod.sim.closed_loop import channels_from_sticks
 from kpiod.sim.vehicle import SimConfig, SimVehicle
 
 AXES = {"surge": 0, "sway": 1, "heave": 2}
@@ -37,7 +37,7 @@ def speeds(model, axis: int) -> tuple[list[float], list[float]]:
         vehicle = SimVehicle(SimConfig(delay_s=0.0, initial_eta6=(0, 0, 4, 0, 0, 0)),
                              with_sensors=False)
         vehicle.arm()
-        pwm = _pwm6(sticks, [0] * 6)
+        pwm = channels_from_sticks(sticks, [0] * 6)
         for _ in range(HORIZON_TICKS):
             vehicle.step_tick(pwm)
         plant_v.append(float(vehicle.true_state()[1][axis]))

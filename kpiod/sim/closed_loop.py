@@ -270,7 +270,7 @@ def run_task(scenario: Scenario, index: int, model_file=None,
             if failsafe or diverged:
                 k += 1
                 break
-            _pwm6(sticks, pwm)
+            channels_from_sticks(sticks, pwm)
             measurement.feed(k + 1, vehicle.step_tick(pwm))
             if oracle is not None:
                 oracle.follow(pwm)
@@ -283,7 +283,7 @@ def run_task(scenario: Scenario, index: int, model_file=None,
                    wall0, duration_ticks)
 
 
-def _pwm6(sticks, out: list) -> list:
+def channels_from_sticks(sticks, out: list) -> list:
     """Sticks (surge, sway, heave, yaw) → RC ch1–ch6 µs as the daemon sends them (ch1/ch2
     centred; ch3 heave, ch4 yaw, ch5 surge, ch6 sway)."""
     out[0] = out[1] = 1500
