@@ -659,7 +659,8 @@ class Core:
         hold = self.config.safety.hold_action == "hold"
         controlled = state in (State.NOMINAL, State.DEGRADED) or (state == State.HOLD and hold)
         ref = self.setpoint.step(tick, est.y, est.valid, events)
-        u = self.controller.step(est.y, est.innovation_mask, ref, engaged=controlled)
+        u = self.controller.step(est.y, est.innovation_mask, ref, engaged=controlled,
+                                 velocity_age=est.velocity_age)
         if not (finite(u) and finite(self.controller.prediction)):
             events.append({"event": "non_finite", "tick": tick, "engaged": self.safety.engaged})
             self.safety.fault(tick, "non_finite", events)

@@ -36,9 +36,24 @@ from kpiod.protocol.dvl_records import DvlPosition, DvlVelocity
 from kpiod.safety import NEVER, Watchdog
 
 X, Y, Z, PSI, U, V, W, R = range(8)
+MAX_VELOCITY_AGE_TICKS = 12
+"""A DVL velocity's age is clamped to this (0.48 s at 25 Hz): the attitude history kept for the
+integration, and the longest roll-forward of `control/latency.py`."""
 NAMES = ("x", "y", "z", "psi", "u", "v", "w", "r")
 G0_MPS2 = 9.80665
 HPA_TO_PA = 100.0
+
+
+def horizontal_velocity(roll: float, pitch: float, yaw: float,
+                        u: float, v: float, w: float) -> tuple[float, float]:
+    """North and east velocity (m/s) of the body velocity [u, v, w] (m/s): the first two rows of
+    the ZYX rotation R(φ, θ, ψ) (Fossen 2011, eq. 2.18)."""
+    cf, sf = math.cos(roll), math.sin(roll)
+    ct, st = math.cos(pitch), math.sin(pitch)
+    cp, sp = math.cos(yaw), math.sin(yaw)
+    north = cp * ct * u + (cp * st * sf - sp * cf) * v + (cp * st * cf + sp * sf) * w
+    east = sp * ct * u + (sp * st * sf + cp * cf) * v + (sp * st * cf - cp * sf) * w
+    return north, east
 
 
 class Estimator:
@@ -71,11 +86,17 @@ class Estimator:
         self.roll = self.pitch = 0.0
         self._att = [0.0] * 6  # roll, pitch, yaw, p, q, r
         self._nu = [0.0, 0.0, 0.0]
+        self._attitudes = [(0.0, 0.0, 0.0)] * (MAX_VELOCITY_AGE_TICKS + 1)  # (φ, θ, ψ) per tick
+        self._attitude_head = 0
         self._dr = [0.0, 0.0, 0.0]  # x, y (m), yaw (rad) in the DVL's frame
         self._dr_origin: tuple[float, float, float, float] | None = None  # x0, y0, cos θ, sin θ
         self._origin_pending = True
         self._x = self._y = 0.0
         self._depth_m = 0.0
+        self.velocity_age = 0
+        """Age (ticks) of the latest DVL velocity at the tick it arrives: its latency (time of
+        transmission − time of validity, 0 when the report has no stamps) plus half a tick of
+        waiting for the tick, rounded (`control/latency.py` rolls it forward)."""
         self.rejected = 0
         """Samples dropped as non-finite (or a non-positive pressure)."""
         self.no_lock = 0
@@ -102,7 +123,14 @@ class Estimator:
             return
         _, _, _, p, q, r = self._att
         self._nu[:] = self.mounting.body_velocity(report.vx, report.vy, report.vz, p, q, r)
+        self.velocity_age = self._velocity_age(report)
         self.dvl.feed(tick)
+
+    def _velocity_age(self, report: DvlVelocity) -> int:
+        tov, tot = report.time_of_validity_us, report.time_of_transmission_us
+        if tov is None or tot is None or tot < tov:
+            return 0
+        return min(int((tot - tov) * 1e-6 / self.dt + 1.0), MAX_VELOCITY_AGE_TICKS)  # round(·+½)
 
     def dvl_position(self, tick: int, report: DvlPosition) -> None:
         """An A50 dead-reckoning report (DVL frame at its last reset)."""
@@ -153,6 +181,7 @@ class Estimator:
             self._try_origin(tick)
         att, dvl = self.attitude_watch.fresh(tick), self.dvl.fresh(tick)
         yaw = self._att[2]
+        self._push_attitude()
         u, v, w = self._nu
         if self.use_dead_reckoning:
             pose_watch = self.dead_reckoning
@@ -165,9 +194,10 @@ class Estimator:
             pose_watch = self.dvl
             pose_ok = dvl and att and not self._origin_pending
             if pose_ok:
-                c, s = math.cos(yaw), math.sin(yaw)
-                self._x += self.dt * (c * u - s * v)
-                self._y += self.dt * (s * u + c * v)
+                roll, pitch, heading = self._attitude_ago(self.velocity_age)
+                north, east = horizontal_velocity(roll, pitch, heading, u, v, w)
+                self._x += self.dt * north
+                self._y += self.dt * east
         y, valid, age = self.y, self.valid, self.age
         y[X], y[Y], y[Z], y[PSI] = self._x, self._y, self._depth_m, yaw
         y[U], y[V], y[W], y[R] = u, v, w, self._att[5]
@@ -182,6 +212,14 @@ class Estimator:
         mask[:] = valid
         for i in (U, V, W):
             mask[i] = valid[i] and age[i] == 0
+
+    def _push_attitude(self) -> None:
+        self._attitude_head = (self._attitude_head + 1) % len(self._attitudes)
+        self._attitudes[self._attitude_head] = (self._att[0], self._att[1], self._att[2])
+
+    def _attitude_ago(self, ticks: int) -> tuple[float, float, float]:
+        """(φ, θ, ψ) of `ticks` updates ago (0: this one)."""
+        return self._attitudes[(self._attitude_head - ticks) % len(self._attitudes)]
 
     @property
     def all_valid(self) -> bool:

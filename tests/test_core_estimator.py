@@ -7,13 +7,15 @@ import math
 import pytest
 from test_core_support import make_config
 
-from kpiod.estimator import G0_MPS2, PSI, Estimator, U, V, W, X, Y, Z
+from kpiod.estimator import G0_MPS2, MAX_VELOCITY_AGE_TICKS, PSI, Estimator, U, V, W, X, Y, Z
 from kpiod.protocol.dvl_records import DvlPosition, DvlVelocity
 
 
-def velocity(vx=0.0, vy=0.0, vz=0.0, valid=True, water=False) -> DvlVelocity:
+def velocity(vx=0.0, vy=0.0, vz=0.0, valid=True, water=False, latency_s=None) -> DvlVelocity:
+    tov = None if latency_s is None else 1_700_000_000_000_000
+    tot = None if latency_s is None else tov + round(latency_s * 1e6)
     return DvlVelocity(vx=vx, vy=vy, vz=vz, valid=valid, altitude_m=2.0, fom=0.01, time_ms=80.0,
-                       time_of_validity_us=None, time_of_transmission_us=None, status=0,
+                       time_of_validity_us=tov, time_of_transmission_us=tot, status=0,
                        water_track=water)
 
 
@@ -54,6 +56,36 @@ def test_the_pose_integrates_the_body_velocity_with_the_yaw():
     assert est.y[X] == pytest.approx(-0.1, abs=1e-9)  # right of east is south
     assert est.y[Y] == pytest.approx(0.4, abs=1e-9)
     assert est.valid[X] and est.valid[U] and est.y[PSI] == pytest.approx(math.pi / 2)
+
+
+def test_the_pose_rotates_the_body_velocity_by_roll_and_pitch_too():
+    est = estimator()
+    roll, east = 0.2, 0.1  # rolled 0.2 rad, moving east at 0.1 m/s, level in depth
+    for k in range(25):
+        est.attitude(k, roll, 0.0, 0.0, 0.0, 0.0, 0.0)
+        est.dvl_velocity(k, velocity(0.0, math.cos(roll) * east, -math.sin(roll) * east))
+        est.update(k)
+    assert est.y[Y] == pytest.approx(east, abs=1e-9)
+    assert est.y[X] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_velocity_age_is_the_stamped_latency_plus_half_a_tick():
+    est = estimator()
+    ages = []
+    for latency_s in (0.1, 0.19, None, 2.0, -0.05):
+        est.dvl_velocity(0, velocity(0.1, latency_s=latency_s))
+        ages.append(est.velocity_age)
+    assert ages == [3, 5, 0, MAX_VELOCITY_AGE_TICKS, 0]
+
+
+def test_a_late_velocity_is_integrated_with_the_heading_of_its_validity():
+    est = estimator()
+    for k in range(25):  # forward at 0.4 m/s, 0.1 s late (age 3 ticks); the heading turns east at tick 10
+        est.attitude(k, 0.0, 0.0, 0.0 if k < 10 else math.pi / 2, 0.0, 0.0, 0.0)
+        est.dvl_velocity(k, velocity(0.4, latency_s=0.1))
+        est.update(k)
+    assert est.y[X] == pytest.approx(13 * 0.4 / 25, abs=1e-9)  # ticks 0–12 used ψ of ticks ≤ 9
+    assert est.y[Y] == pytest.approx(12 * 0.4 / 25, abs=1e-9)
 
 
 def test_a_stale_dvl_freezes_and_masks_the_pose_and_velocity():

@@ -175,8 +175,8 @@ def test_a_non_finite_command_releases_and_restarts_the_predictors():
     tick = engage(core, scene, engage_ready(core, scene))
     step = core.controller.step
 
-    def broken_once(y, valid, ref, engaged=True):
-        u = step(y, valid, ref, engaged)
+    def broken_once(y, valid, ref, engaged=True, velocity_age=0):
+        u = step(y, valid, ref, engaged, velocity_age)
         if engaged:
             u[1] = math.nan
             core.controller.step = step

@@ -28,6 +28,7 @@ from kpiod.control.cascade import Cascade, CascadeGains
 from kpiod.control.chain import ChainPredictor
 from kpiod.control.exact import ExactPredictor
 from kpiod.control.extended import extended_model
+from kpiod.control.latency import LatencyCompensation
 from kpiod.control.measured import MeasuredState
 from kpiod.control.stability import LinkCheck, check_link
 
@@ -49,6 +50,9 @@ class Controller:
     n: int
     checks: list[LinkCheck] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    latency: LatencyCompensation | None = None
+    """Rolls a fresh DVL velocity forward by its age before the predictor sees it (model-based
+    controllers; `control/latency.py`)."""
 
     def __post_init__(self):
         self.command = np.zeros(4)
@@ -63,12 +67,18 @@ class Controller:
         """Restart the predictors at the measured state y, history at rest."""
         self.predictor.reset(np.asarray(y, dtype=float), u0)
         self.cascade.reset(u0)
+        if self.latency is not None:
+            self.latency.reset(y, u0)
 
     def engage(self, applied=None) -> None:
         """Bumpless engage: the cascade continues from the command currently applied."""
         self.cascade.reset(applied)
 
-    def step(self, y, valid, ref, engaged: bool = True) -> np.ndarray:
+    def step(self, y, valid, ref, engaged: bool = True, velocity_age: int = 0) -> np.ndarray:
+        """y (8,), valid: the components fresh this tick (the estimator's innovation mask),
+        ref (4,), velocity_age: the age (ticks) of a fresh DVL velocity (`Estimator.velocity_age`)."""
+        if self.latency is not None:
+            y = self.latency.observe(y, bool(valid[4]), velocity_age)
         self.predictor.observe(y, valid)
         if engaged:
             self.cascade.step(ref, self.predictor.prediction, out=self.command)
@@ -79,6 +89,8 @@ class Controller:
     def commit(self, u_applied, saturated) -> None:
         self.predictor.advance(u_applied)
         self.cascade.commit(u_applied, saturated)
+        if self.latency is not None:
+            self.latency.advance(u_applied)
 
 
 def delay_ticks(tau_s: float, dt_s: float) -> tuple[int, str | None]:
@@ -124,13 +136,14 @@ def choose_n(name: str, tau_ticks: int, designs: dict) -> int:
 def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: float, *,
                      n: int | None = None, dt_s: float | None = None,
                      max_link_time_constant_s: float = 10.0,
-                     innovation: str = "propagated") -> Controller:
+                     innovation: str = "propagated", compensate_latency: bool = True) -> Controller:
     """Build a named controller from a loaded model file (`kpiod.model.modelfile.ModelFile`).
 
     `innovation` selects the chain's form for kpio and kpo (`control/chain.py`): "propagated"
     (the default: each link an undelayed observer of the previous link's state rolled h steps;
     the paper's delayed form is unstable in closed loop with our model, docs/control.md) or
-    "delayed" (eq. 20 as written)."""
+    "delayed" (eq. 20 as written). `compensate_latency`: roll each fresh DVL velocity forward by
+    its age through the model (`control/latency.py`; the default)."""
     if name not in CONTROLLERS:
         raise ControllerBuildError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
     model = model_file.model if model_file is not None else None
@@ -184,5 +197,6 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
     notes.append(f"{name}: n = {n}, h = {h} ticks, {innovation} innovation, link radius "
                  f"{check.radius:.4f}, slowest time constant {check.time_constant_s:.2f} s, "
                  f"relift = {relift}")
-    return Controller(name, predictor, cascade, tau, n, checks=[check], notes=notes)
+    latency = LatencyCompensation(model, tau) if compensate_latency else None
+    return Controller(name, predictor, cascade, tau, n, checks=[check], notes=notes, latency=latency)
 

@@ -256,7 +256,8 @@ def run_task(scenario: Scenario, index: int, model_file=None,
                 break
             ref = setpoint.step(k, y, valid, events) if engaged else task.start
             if reset_at is not None:
-                u_req = controller.step(y, measurement.mask, ref, engaged)
+                u_req = controller.step(y, measurement.mask, ref, engaged,
+                                        measurement.estimator.velocity_age)
                 actuator.apply(u_req, sticks, applied, saturated)
                 controller.commit(applied, saturated)
             else:

@@ -54,7 +54,9 @@ class OracleController:
     def engage(self, applied=None) -> None:
         self.cascade.reset(applied)
 
-    def step(self, y, valid, ref, engaged: bool = True) -> np.ndarray:
+    def step(self, y, valid, ref, engaged: bool = True, velocity_age: int = 0) -> np.ndarray:
+        """As `Controller.step`; the measurement (and its age) is not used: the lead copy is
+        the truth τ ahead."""
         true_output(self._lead, self.prediction)
         if engaged:
             self.cascade.step(ref, self.prediction, out=self.command)

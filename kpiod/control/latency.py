@@ -1,0 +1,77 @@
+"""The DVL's measurement latency: a velocity valid a few ticks ago, rolled forward to now.
+
+The A50 stamps each velocity report with its time of validity (the centre of the ping) and of
+transmission; their difference is 0.1–0.2 s (notes/a50.md), and the report waits for the next
+tick after it arrives. The predictors compare their state at tick k with the measurement, so a
+velocity of age a ticks is, at the frequencies where the model is poor, an unmodelled delay on
+top of τ — in closed loop on the simulated Heavy it drove a growing 0.8–1.2 Hz sway and heave
+oscillation (docs/control.md item 9). A velocity valid at k − a is brought to tick k through
+the model over the commands that acted on the vehicle in between (the plant runs τ behind the
+commands: u[k−τ−a] … u[k−τ−1]),
+
+    ν̂[k] = f^a(ν[k−a]; u[k−τ−a], …, u[k−τ−1])
+
+with f the re-lifted velocity step of design §2 (`control/batch.py` `ReliftedRollout`). The yaw
+rate comes from ATTITUDE at the loop rate and is current; the rollout starts from the measured r
+of a ticks ago and only u, v, w are replaced.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kpiod.control.batch import ReliftedRollout
+from kpiod.control.ring import RingBuffer
+from kpiod.estimator import MAX_VELOCITY_AGE_TICKS
+
+U, V, W, R = 4, 5, 6, 7
+
+
+class LatencyCompensation:
+    """Per tick: `observe(y, fresh_velocity, age_ticks)` returns y with u, v, w rolled forward
+    by `age_ticks` when a fresh DVL velocity arrived (else y itself); `advance(u_applied)` after
+    the actuator, as the predictors. Allocates nothing per tick."""
+
+    def __init__(self, model, tau_ticks: int, max_ticks: int = MAX_VELOCITY_AGE_TICKS):
+        if tau_ticks < 0 or max_ticks < 0:
+            raise ValueError(f"τ and the latency bound must be ≥ 0, got {tau_ticks}, {max_ticks}")
+        self.tau = tau_ticks
+        self.max_ticks = max_ticks
+        self.commands = RingBuffer(tau_ticks + max(max_ticks, 1), (4,))
+        self.rates = RingBuffer(max_ticks + 1, (1,))  # the measured r, newest = this tick's
+        self._rolls = [None]
+        self._reads = [None]
+        for a in range(1, max_ticks + 1):
+            roll = ReliftedRollout(model, a, 1, lift_with_d=False)
+            lags = np.array([[tau_ticks + a - 1 - j] for j in range(a)], dtype=np.intp)
+            self._rolls.append(roll)
+            self._reads.append(self.commands.reader(lags, roll.commands, entry_axis=1))
+        self._y = np.zeros(8)
+        self._rolled = np.zeros((1, 8))
+        self.age_used = 0
+        """The age (ticks) the last fresh velocity was rolled by, after clamping."""
+
+    def reset(self, y, u0=None) -> None:
+        """History at rest: commands `u0` (or zero), the yaw rate of y."""
+        self.commands.fill(0.0 if u0 is None else u0)
+        self.rates.fill(float(y[R]))
+
+    def observe(self, y: np.ndarray, fresh_velocity: bool, age_ticks: int) -> np.ndarray:
+        """y (8,) with u, v, w at tick k if they are a fresh report of age `age_ticks`."""
+        self.rates.push(y[R])
+        a = min(max(int(age_ticks), 0), self.max_ticks)
+        if not fresh_velocity or a == 0:
+            return y
+        self.age_used = a
+        roll = self._rolls[a]
+        self._reads[a].read()
+        np.copyto(roll.nu0[0:3, 0], y[U:R])
+        roll.nu0[3, 0] = self.rates.ago(a)[0]
+        roll.run(None)
+        roll.pose(None, self._rolled)
+        np.copyto(self._y, y)
+        np.copyto(self._y[U:R], self._rolled[0, U:R])
+        return self._y
+
+    def advance(self, u_applied) -> None:
+        self.commands.push(u_applied)
