@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from kpiod.sim.teleop import COLUMNS, TeleopConfig, _resample, generate, load, save, to_runs
+from kpiod.sim.teleop import COLUMNS, StickPattern, TeleopConfig, _resample, generate, load, save, to_runs
 
 
 @pytest.fixture(scope="module")
@@ -52,3 +52,22 @@ def test_resampling_is_invalid_across_long_gaps_and_invalid_reports():
     out, ok = _resample(ticks, t_samples, values, valid, 0.3)
     assert ok.tolist() == [True, True, False, False, False, False]
     assert out[:2, 0] == pytest.approx([0.5, 1.5])
+
+
+def test_stick_holds_are_log_uniform_between_the_smallest_and_the_envelope():
+    cfg = TeleopConfig()
+    pattern = StickPattern(cfg, np.random.default_rng(3))
+    sticks, out = [], np.zeros(4)
+    for _ in range(25 * 3000):  # ~860 holds of 1–6 s; at the start depth: no heave bias
+        sticks.append(pattern.next(cfg.start_depth_m, 30.0, out)[0])
+    mags = np.abs(np.unique(np.round(sticks, 12)))
+    mags = mags[mags > 0.0]
+    assert mags.min() >= cfg.min_stick and mags.max() <= cfg.max_stick[0]
+    # log-uniform: the geometric midpoint splits the holds in half (uniform would put 18 % below)
+    mid = np.sqrt(cfg.min_stick * cfg.max_stick[0])
+    assert 0.4 < np.mean(mags < mid) < 0.6
+
+
+def test_a_non_positive_smallest_stick_is_refused():
+    with pytest.raises(ValueError, match="min_stick"):
+        TeleopConfig(min_stick=0.0)

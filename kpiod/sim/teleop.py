@@ -1,7 +1,9 @@
 """The paper's §VI-B training data: random multi-axis teleoperation of the simulated Heavy.
 
 A seeded stick pattern per axis (surge, sway, heave, yaw): piecewise-constant holds of random
-length (1–6 s), amplitude uniform in [0.1, max] with a random sign, or zero (25 % of holds); the
+length (1–6 s), amplitude log-uniform in [0.03, max] with a random sign, or zero (25 % of holds:
+station keeping lives at small forces, and a uniform draw from 0.1 left the model under-predicting
+them, docs/fitting.md); the
 axes change independently, so several move at once. The heave stick is biased toward the start
 depth (+0.3 per metre of depth error, up when deep) and forced away from the bounds (1 m below
 the surface, 1.5 m above the floor), so the vehicle neither surfaces nor grounds. Runs are in
@@ -32,6 +34,7 @@ The file also holds `meta`, a JSON text of the generator's settings.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -63,8 +66,14 @@ class TeleopConfig:
     # surge, sway, heave, yaw: the controller's envelope (0.5 m/s needs ~0.45 surge stick) without
     # saturating ArduSub's horizontal group, whose scaling makes the yaw response history-dependent
     max_stick: tuple[float, float, float, float] = (0.6, 0.6, 0.8, 0.4)
+    min_stick: float = 0.03
+    """The smallest non-zero hold amplitude; amplitudes are log-uniform in [min, max]."""
     depth_gain_per_m: float = 0.3
     sim: SimConfig = field(default_factory=lambda: SimConfig(delay_s=0.0, mode="stabilize"))
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.min_stick <= min(self.max_stick):
+            raise ValueError(f"min_stick must be in (0, min(max_stick)], got {self.min_stick}")
 
 
 class StickPattern:
@@ -84,7 +93,7 @@ class StickPattern:
                 if rng.random() < cfg.zero_hold_prob:
                     self._level[a] = 0.0
                 else:
-                    mag = rng.uniform(0.1, cfg.max_stick[a])
+                    mag = math.exp(rng.uniform(math.log(cfg.min_stick), math.log(cfg.max_stick[a])))
                     self._level[a] = mag if rng.random() < 0.5 else -mag
             self._left[a] -= DT_S
         out[:] = self._level
