@@ -8,9 +8,10 @@ Sources (design §5): u, v, w from the A50's bottom-track velocity taken to the 
 
 with p₀ the surface pressure (averaged over the first samples at start-up, or configured) and SG
 the water's specific gravity. x, y in the mission frame (local NED, origin at start-up or the
-last `set_origin`) either integrate the DVL velocity with the autopilot's yaw at the loop rate,
+last `set_origin`) either integrate the DVL velocity at the loop rate with the autopilot's
+attitude of the velocity's validity time (a = `velocity_age` ticks ago; docs/control.md item 9),
 
-    x[k+1] = x[k] + Δt (cos ψ · u − sin ψ · v),   y[k+1] = y[k] + Δt (sin ψ · u + cos ψ · v)
+    [x, y][k+1] = [x, y][k] + Δt · (the first two rows of R(φ, θ, ψ)[k−a]) · [u, v, w]
 
 (only while both are fresh: in a gap the pose is frozen and masked, and the predictor carries
 it), or come from the A50's dead-reckoning report rotated into the mission frame,
