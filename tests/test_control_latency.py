@@ -62,3 +62,13 @@ def test_model_based_controllers_compensate_and_pid_does_not(model_file):
     assert build_controller("kpio-exact", model_file, gains, 2.0).latency is not None
     assert build_controller("pid", model_file, gains, 2.0).latency is None
     assert build_controller("kpio", model_file, gains, 2.0, compensate_latency=False).latency is None
+
+
+@pytest.mark.parametrize("name", ["kpio", "kpio-exact"])
+def test_a_shipped_controller_with_latency_compensation_allocates_no_numpy_memory(model_file, name):
+    from kpiod.commands.bench import numpy_bytes_per_step
+
+    ctl = build_controller(name, model_file, CascadeGains(), 2.0)
+    per_step, net = numpy_bytes_per_step(ctl, 2000)  # a fresh DVL velocity of age 3 every 5 ticks
+    assert ctl.latency.age_used == 3
+    assert per_step == 0.0 and net <= 0

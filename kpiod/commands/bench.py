@@ -31,6 +31,9 @@ STEP_ROUNDS = 5
 """Timed rounds of every case, interleaved; the percentiles are over all rounds' steps."""
 RATIO_ROUNDS = 7
 ALL_VALID = np.ones(8, dtype=bool)
+BETWEEN_REPORTS = np.array([True, True, True, True, False, False, False, True])
+"""The innovation mask between two DVL velocity reports (the daemon's: velocities held, not fresh)."""
+DVL_EVERY_TICKS, DVL_AGE_TICKS = 5, 3  # a report every 0.2 s, 0.1 s old + ½ tick (control/latency.py)
 
 
 def add_arguments(p) -> None:
@@ -89,7 +92,8 @@ def shipped_controllers(tau_s: float = TAU * DT_S):
 
 
 def drive(controller, steps: int, record=None) -> None:
-    """Run the controller's step + commit on a slowly varying measurement."""
+    """Run the controller's step + commit on a slowly varying measurement, with a fresh DVL
+    velocity of age `DVL_AGE_TICKS` every `DVL_EVERY_TICKS` (as the daemon sees the A50)."""
     y = np.zeros(8)
     ref = np.array([1.0, 0.5, 2.0, 0.3])
     sat = np.zeros(4, dtype=bool)
@@ -97,7 +101,9 @@ def drive(controller, steps: int, record=None) -> None:
         y[0] = 0.001 * k
         y[4] = 0.01
         t0 = time.perf_counter_ns()
-        u = controller.step(y, ALL_VALID, ref, True)
+        fresh = k % DVL_EVERY_TICKS == 0
+        u = controller.step(y, ALL_VALID if fresh else BETWEEN_REPORTS, ref, True,
+                            DVL_AGE_TICKS if fresh else 0)
         controller.commit(u, sat)
         if record is not None:
             record[k] = time.perf_counter_ns() - t0
