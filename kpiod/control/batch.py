@@ -24,68 +24,73 @@ Q = 8
 
 class Relift:
     """ψᵛ's non-linear features of the z-scored velocity s on a features × rows block
-    (`Observables.product_form`):
+    (`Observables.product_form`, its hydrodynamic terms re-ordered |·|-terms first):
 
-        q = t[i] ⊙ t[j]  (t = [s, |s|]; q = [h_1 … h_H, s²]),   φ = exp(min(R·[s, q, 1], 0))
+        f = [s_a …, s],  g = [s_b …, s]     the factors (P = H + 4 each), f's first n_abs in place
+        f[:n_abs] ← |f[:n_abs]|             (the |s_a| of the terms |s_a|·s_a)
+        q = f ⊙ g = [h, s²],   φ = exp(min(R·[s, q, 1], 0))
 
-    given the block rows of s, |s|, q, φ and the constant 1. `bind(block)` gives the `run` for
-    one block (a factor list that is a contiguous run of rows is a view, not a gather)."""
+    Row i of f (of g) is component `factors[i]` (`factors[P + i]`) of s; row i of h is the model's
+    hydrodynamic term `hydro_order[i]`. The factors are either gathered from the block's s rows
+    (`c_s` given: one take per run; none when they are s itself, as without hydrodynamic terms)
+    or written by the owner's product G·F (c_s None: rows of G, s is then g's last four rows).
+    `bind(block)` gives the `run` for one block."""
 
-    def __init__(self, observables, width: int, rows: int, c_s: int, c_abs: int, c_q: int,
-                 c_phi: int, c_one: int, operand=lambda block: block):
+    def __init__(self, observables, width: int, rows: int, c_f: int | None, c_q: int, c_phi: int,
+                 c_one: int, c_s: int | None = None, operand=lambda block: block):
         index, R = observables.product_form()
         H, M = observables.n_hydro, observables.n_rbf
-        factor_rows = np.where(index >= 4, c_abs + index - 4, c_s + index)
-        self._halves = factor_rows[:H + 4], factor_rows[H + 4:]
-        self._uses_abs = bool(np.any(index >= 4))
-        self._rows = (c_s, c_abs, c_q, c_phi, c_phi + M)
+        self.P = P = H + 4
+        first, second = index[:P], index[P:]
+        absolute = first >= 4  # product_form's t = [s, |s|]
+        self.hydro_order = np.concatenate([np.flatnonzero(absolute[:H]), np.flatnonzero(~absolute[:H])])
+        pairs = np.concatenate([self.hydro_order, np.arange(H, P)])
+        self.factors = np.concatenate([np.where(absolute, first - 4, first)[pairs], second[pairs]])
+        self.n_abs = int(np.count_nonzero(absolute))
+        self._gathered = c_s is not None
+        c_s = c_s if self._gathered else c_f + P + H
         Rt = np.zeros((M, width))  # R·[s, q, 1] laid out on the block
         Rt[:, c_s:c_s + 4] = R[:4].T
-        Rt[:, c_q:c_q + H + 4] = R[4:4 + H + 4].T
+        Rt[:, c_q:c_q + P] = R[4:4 + P][pairs].T
         Rt[:, c_one] = R[-1]
-        self.R = Rt
+        lo, hi = min(c_s, c_q, c_one), max(c_s + 4, c_q + P, c_one + 1)
+        self._R_columns = slice(lo, hi)
+        self.R = np.ascontiguousarray(Rt[:, lo:hi])
+        self._rows = (c_s, c_f, c_q, c_phi, c_phi + M)
         self._operand = operand
         self._e = operand(np.zeros((M, rows)))
         self._zero = np.zeros_like(self._e)  # an array operand: cheaper than a scalar's conversion
-        self._gathered = operand(np.zeros((2 * (H + 4), rows)))
+        self._factors_scratch = operand(np.zeros((2 * P, rows))) if self._gathered else None
 
-    def bind(self, block: np.ndarray) -> BoundRelift:
-        """The re-lift of this block (features, rows)."""
-        c_s, c_abs, c_q, c_phi, c_end = self._rows
-        op = self._operand
-        first, second = self._halves
-        if all(np.array_equal(h, np.arange(h[0], h[0] + len(h))) for h in (first, second)):
-            gather = None  # e.g. no hydrodynamic terms: q = s ⊙ s
-            f, g = op(block[first[0]:first[0] + len(first)]), op(block[second[0]:second[0] + len(second)])
+    def bind(self, block: np.ndarray):
+        """The re-lift of this block (features, rows): a function filling |f_abs|, q and φ from
+        the factors (a closure over views made once: no attribute look-ups per call)."""
+        c_s, c_f, c_q, c_phi, c_end = self._rows
+        P, op = self.P, self._operand
+        take = None
+        if not self._gathered:
+            factors = op(block[c_f:c_f + 2 * P])
+        elif np.array_equal(self.factors, np.tile(np.arange(4), 2)):
+            factors = None  # f = g = s (no hydrodynamic terms): views, no gather
         else:
-            lo = min(c_s, c_abs)
-            gather = (op(block[lo:max(c_s, c_abs) + 4]), np.concatenate([first, second]) - lo, self._gathered)
-            f, g = self._gathered[:len(first)], self._gathered[len(first):]
-        s_abs = op(block[c_abs:c_abs + 4]) if self._uses_abs else None
-        return BoundRelift(op(block[c_s:c_s + 4]), s_abs, gather, f, g, op(block[c_q:c_phi]), self.R,
-                           op(block), self._e, self._zero, op(block[c_phi:c_end]))
+            factors, take, index = self._factors_scratch, op(block[c_s:c_s + 4]).take, self.factors
+        f, g = (op(block[c_s:c_s + 4]),) * 2 if factors is None else (factors[:P], factors[P:])
+        f_abs = f[:self.n_abs] if self.n_abs else None
+        q, R_dot, R_operand, e, zero, phi = (op(block[c_q:c_q + P]), self.R.dot, op(block[self._R_columns]),
+                                             self._e, self._zero, op(block[c_phi:c_end]))
+        absolute, multiply, minimum, exp = np.absolute, np.multiply, np.minimum, np.exp
 
+        def run() -> None:
+            if take is not None:
+                take(index, 0, factors, "clip")
+            if f_abs is not None:
+                absolute(f_abs, f_abs)
+            multiply(f, g, q)
+            R_dot(R_operand, e)
+            minimum(e, zero, out=e)  # round-off guard: ‖s − c‖² ≥ 0
+            exp(e, phi)
 
-class BoundRelift:
-    """One block's re-lift (`Relift.bind`): `run()` fills |s|, q and φ from s."""
-
-    __slots__ = ("_s", "_s_abs", "_gather", "_f", "_g", "_q", "_R", "_block", "_e", "_zero", "_phi")
-
-    def __init__(self, s, s_abs, gather, f, g, q, R, block, e, zero, phi):
-        self._s, self._s_abs, self._gather, self._f, self._g, self._q = s, s_abs, gather, f, g, q
-        self._R, self._block, self._e, self._zero, self._phi = R, block, e, zero, phi
-
-    def run(self) -> None:
-        if self._s_abs is not None:
-            np.absolute(self._s, out=self._s_abs)
-        if self._gather is not None:
-            t, index, gathered = self._gather
-            t.take(index, axis=0, out=gathered, mode="clip")
-        np.multiply(self._f, self._g, out=self._q)
-        e = self._e
-        np.dot(self._R, self._block, out=e)
-        np.minimum(e, self._zero, out=e)  # round-off guard: ‖s − c‖² ≥ 0
-        np.exp(e, out=self._phi)
+        return run
 
 
 class LiftedBatch:
@@ -208,20 +213,21 @@ class LinearBatch(LiftedBatch):
 
 class ReliftedBatch(LiftedBatch):
     """Re-lifting after each step: the velocity state is [ν, s] (s = (ν − mean)/std), with the
-    lift's features |s|, q, φ among the inputs (`Relift`). ν' = A_v[:4]·[ν, h, φ] + B_v[:4] u +
-    c_v[:4] + d_ν − c_ν and its z-score s' are the product; |s'|, q', φ' follow."""
+    lift's features q, φ among the inputs (`Relift`, its factors gathered from s). ν' =
+    A_v[:4]·[ν, h, φ] + B_v[:4] u + c_v[:4] + d_ν − c_ν and its z-score s' are the product; q', φ'
+    follow."""
 
     def __init__(self, model, rows: int):
         obs = model.observables
         H, M = obs.n_hydro, obs.n_rbf
-        super().__init__(model, rows, 8, [4, 5, 6, 7], 4 + H + 4 + M)
+        super().__init__(model, rows, 8, [4, 5, 6, 7], H + 4 + M)
         G, F = self._G, self.F
         d = self.c_d
-        c_abs = self.c_extra
-        c_q, c_phi = c_abs + 4, c_abs + 8 + H
+        c_q, c_phi = self.c_extra, self.c_extra + H + 4
+        relift = Relift(obs, F.shape[0], rows, None, c_q, c_phi, self.c_one, c_s=8)
         A4 = model.A_v[:4]
         G[4:8, 4:8] = A4[:, 0:4]
-        G[4:8, c_q:c_q + H] = A4[:, 4:4 + H]
+        G[4:8, c_q:c_q + H] = A4[:, 4 + relift.hydro_order]
         G[4:8, c_phi:c_phi + M] = A4[:, 4 + H:]
         G[4:8, d + 4:d + 8] += np.eye(4)  # d_ν
         G[4:8, self.c_u:self.c_u + 4] = model.B_v[:4]
@@ -231,7 +237,7 @@ class ReliftedBatch(LiftedBatch):
         self._finish()
         self._observables = obs
         self._s = F[8:12]
-        self._relift = Relift(obs, F.shape[0], rows, 8, c_abs, c_q, c_phi, self.c_one).bind(F).run
+        self._relift = relift.bind(F)
 
     def step(self) -> None:
         super().step()
@@ -247,51 +253,70 @@ class ReliftedBatch(LiftedBatch):
 
 
 class Rollout:
-    """`steps` model steps of `rows` lifted states at once, the velocity first, the pose after.
+    """`steps` model steps of `rows` lifted states at once, the velocity and the unrotated pose
+    first, the horizontal position after.
 
     The pose never feeds back into the velocity recursion (design §2), so the step splits:
 
         ψᵛ_{j+1} = A_v ψᵛ_j + B_v u_j + c_v + [d_ν; 0]       (`run`, step by step; re-lifted
-                                                              or linear, the subclasses)
-        η_T = η_0 + Σ_j (Δt·J(ψ_j)·ν_j + d_η),   ψ_j = ψ_0 + Σ_{l<j} (Δt·r_l + d_ψ)   (`pose`)
+        η̃_{j+1} = η̃_j + Δt·[0, 0, w_j, r_j]                  or linear, the subclasses)
+        ψ_j = ψ̃_j + j·d_ψ,   η_T = η̃_T + T·d_η + [Δt·Σ_j J(ψ_j)·(u_j, v_j); 0, 0]   (`pose`)
 
-    The trajectory lives in one block F (steps + 1, features, rows): F[j] is step j, one column
-    per row (for one row the blocks are taken as vectors, numpy's matrix-vector product being
-    about twice as fast as an (n, 1) one). The caller writes the start (`eta0` (4, rows) and the
-    subclass's velocity start) and `commands` (steps, 4, rows): u_j of each row.
-    Used by kpio-exact (one row, τ − 1 steps) and by the chain's propagated references (n rows,
-    h steps)."""
+    with η̃_0 = η_0 (η̃ is η without d_η and without the rotated horizontal rates). The trajectory
+    lives in one block F (steps + 1, features, rows): F[j] is step j, one column per row, with
+    [η̃_j, ν_j] at rows c_eta … c_eta + 8 (for one row the blocks are taken as vectors, numpy's
+    matrix-vector product being about twice as fast as an (n, 1) one). The caller writes the start
+    (`eta0` (4, rows) and the subclass's velocity start) and `commands` (steps, 4, rows): u_j of
+    each row. Used by kpio-exact (one row, τ − 1 steps) and by the chain's propagated references
+    (n rows, h steps)."""
 
-    def __init__(self, model, steps: int, rows: int, width: int, c_d: int, c_u: int):
+    def __init__(self, model, steps: int, rows: int, width: int, c_eta: int, c_d: int, c_u: int):
         self.dt = dt = float(model.dt_s)
         self.T = T = steps
         self.rows = rows
-        self.F = np.zeros((T + 1, width, rows))
+        self.F = F = np.zeros((T + 1, width, rows))
         self.commands = np.zeros((T, 4, rows))
-        self._F_d = self.F[0:T, c_d:c_d + 4]
-        self._F_u = self.F[0:T, c_u:c_u + 4]
-        # the pose sums as one product P = L·Y per component c ∈ (x, y, z, ψ):
-        #   Y[c] = [Δt-rates ν_c,0 … ν_c,T−1 (zero for x, y: they are rotated), η_0,c, d_c],
-        #   P[c, j] = η_0,c + Δt·Σ_{l<j} ν_c,l + j·d_c   (so P[ψ, j] = ψ_j, P[z, T] = z_T)
-        self._Y = np.zeros((4, T + 2, rows))
-        self.eta0 = self._Y[:, T]
+        self._F_d = F[0:T, c_d:c_d + 4]
+        self._F_u = F[0:T, c_u:c_u + 4]
+        self._c_eta = c_eta
+        self.eta0 = F[0, c_eta:c_eta + 4]
         """η_0 of each row (4, rows), written by the caller."""
-        L = np.zeros((T + 1, T + 2))
-        L[:, 0:T] = dt * np.tri(T + 1, T, -1)
-        L[:, T] = 1.0
-        L[:, T + 1] = np.arange(T + 1)
-        self._L = L
-        self._P = np.zeros((4, T + 1, rows))
-        self._psi = self._P[3, 0:T].reshape(-1)  # ψ_j of every step and row, flat
-        self._heading = np.zeros(T * rows, dtype=np.complex128)
-        self._xy_rate = np.zeros(T * rows, dtype=np.complex128)  # (u_j + i·v_j), then rotated
-        self._xy_rate_f = self._xy_rate.view(float).reshape(T, rows, 2)
-        self._xy_sum = np.zeros(rows, dtype=np.complex128)
+        op = self._operand
+        c_nu = c_eta + 4
+        self._result = np.zeros((rows, 8))
+        self._result_eta = self._result[:, 0:4].T
+        self._result_xy = self._result[:, 0:2].view(np.complex128)[:, 0]
+        self._last = F[T, c_eta:c_eta + 8].T  # [η̃_T, ν_T] (rows, 8)
+        self._yaw = op(F[0:T, c_eta + 3])  # ψ̃_j (T, rows)
+        self._headings = op(np.zeros((T, rows)))  # ψ_j with d_ψ
+        self._step_numbers = op(np.arange(T, dtype=float)[:, np.newaxis])
+        self._T = np.array(float(T))
+        self._shift = np.zeros((4, rows))  # T·d_η
+        heading = np.zeros((T, rows), dtype=np.complex128)
+        self._heading, self._heading_re, self._heading_im = op(heading), op(heading.real), op(heading.imag)
+        self._xy_rate = op(np.zeros((T, rows), dtype=np.complex128))  # J(ψ_j)·(u_j, v_j) as u + iv
+        if rows == 1:  # (u_j, v_j) adjacent in F: a complex view
+            self._uv, self._uv_copy = F[0:T, c_nu:c_nu + 2, 0].view(np.complex128)[:, 0], None
+        else:
+            self._uv = np.zeros((T, rows), dtype=np.complex128)
+            self._uv_copy = (self._uv.view(float).reshape(T, rows, 2),
+                             F[0:T, c_nu:c_nu + 2].transpose(0, 2, 1))
         self._dt_ones = np.full(T, dt, dtype=np.complex128)
+        self._xy_sum = np.zeros(rows, dtype=np.complex128)
+        if rows == 1:
+            self._xy_sum_out = self._xy_sum.reshape(())
+        else:
+            self._xy_sum_out = self._xy_sum
 
     def _operand(self, block: np.ndarray) -> np.ndarray:
         """A (features, rows) block as the recursion's operand: a vector for one row."""
         return block[:, 0] if self.rows == 1 else block
+
+    def _pose_rows(self, G: np.ndarray, row: int) -> None:
+        """η̃' = η̃ + Δt·[0, 0, w, r] into rows row … row + 4 of G (columns as in F)."""
+        c = self._c_eta
+        G[row:row + 4, c:c + 4] = np.eye(4)
+        G[row + 2, c + 6] = G[row + 3, c + 7] = self.dt
 
     def _place_inputs(self, d_nu: np.ndarray | None) -> None:
         """The commands and d_ν (4, rows, or None) into every step's block."""
@@ -300,104 +325,116 @@ class Rollout:
             np.copyto(self._F_d, d_nu)
 
     def pose(self, d_eta: np.ndarray | None, out: np.ndarray) -> np.ndarray:
-        """out (rows, 8) = [η_T, ν_T] from `eta0`, d_η (4, rows, or None) and the rolled
-        velocities (`run`)."""
-        T, F, Y = self.T, self.F, self._Y
-        np.copyto(out[:, 4:8], F[T, 0:4].T)
-        if T == 0:
-            np.copyto(out[:, 0:4], self.eta0.T)
-            return out
-        np.copyto(Y[2:4, 0:T], F[0:T, 2:4].transpose(1, 0, 2))  # w_j, r_j
+        """out (rows, 8) = [η_T, ν_T] from d_η (4, rows, or None: zero) and the rolled steps
+        (`run`)."""
+        result, headings = self._result, self._yaw
+        np.copyto(result, self._last)
         if d_eta is not None:
-            np.copyto(Y[:, T + 1], d_eta)
-        np.matmul(self._L, Y, out=self._P)
-        np.cos(self._psi, out=self._heading.real)
-        np.sin(self._psi, out=self._heading.imag)
-        np.copyto(self._xy_rate_f, F[0:T, 0:2].transpose(0, 2, 1))
-        np.multiply(self._xy_rate, self._heading, out=self._xy_rate)  # J(ψ_j)·(u_j, v_j)
-        np.matmul(self._dt_ones, self._xy_rate.reshape(T, self.rows), out=self._xy_sum)
-        np.copyto(out[:, 0:4], self._P[:, T].T)  # [x_0 + T·d_x, y_0 + T·d_y, z_T, ψ_T]
-        out_xy = out[:, 0:2].view(np.complex128)[:, 0]
-        np.add(out_xy, self._xy_sum, out=out_xy)
+            headings = self._headings
+            np.multiply(self._step_numbers, d_eta[3], headings)
+            np.add(headings, self._yaw, headings)
+            np.multiply(d_eta, self._T, self._shift)
+            np.add(self._result_eta, self._shift, self._result_eta)
+        np.cos(headings, self._heading_re)
+        np.sin(headings, self._heading_im)
+        if self._uv_copy is not None:
+            np.copyto(*self._uv_copy)
+        np.multiply(self._uv, self._heading, self._xy_rate)  # J(ψ_j)·(u_j, v_j)
+        self._dt_ones.dot(self._xy_rate, self._xy_sum_out)
+        np.add(self._result_xy, self._xy_sum, self._result_xy)
+        np.copyto(out, result)
         return out
 
 
 class LinearRollout(Rollout):
-    """No re-lifting: step j's block is [ψᵛ_j, d_ν, u_j, 1] and ψᵛ_{j+1} = G·F[j]. The caller
-    writes `psi0` (size, rows)."""
+    """No re-lifting: step j's block is [η̃_j, ψᵛ_j, d_ν, u_j, 1] and [η̃_{j+1}, ψᵛ_{j+1}] = G·F[j].
+    The caller writes `psi0` (size, rows)."""
 
     def __init__(self, model, steps: int, rows: int):
         nv = model.observables.size
-        c_d, c_u, c_one = nv, nv + 4, nv + 8
-        super().__init__(model, steps, rows, c_one + 1, c_d, c_u)
+        c_d = 4 + nv
+        c_u, c_one = c_d + 4, c_d + 8
+        super().__init__(model, steps, rows, c_one + 1, 0, c_d, c_u)
         self.F[:, c_one] = 1.0
-        G = np.zeros((nv, c_one + 1))
-        G[:, 0:nv] = model.A_v
-        G[0:4, c_d:c_d + 4] = np.eye(4)
-        G[:, c_u:c_u + 4] = model.B_v
-        G[:, c_one] = model.c_v
-        self._G = G
+        G = np.zeros((4 + nv, c_one + 1))
+        self._pose_rows(G, 0)
+        G[4:, 4:4 + nv] = model.A_v
+        G[4:8, c_d:c_d + 4] = np.eye(4)
+        G[4:, c_u:c_u + 4] = model.B_v
+        G[4:, c_one] = model.c_v
+        self._G_dot = G.dot
         op = self._operand
-        self._steps = [(op(self.F[j]), op(self.F[j + 1, 0:nv])) for j in range(steps)]
-        self.psi0 = self.F[0, 0:nv]
+        self._steps = [(op(self.F[j]), op(self.F[j + 1, 0:4 + nv])) for j in range(steps)]
+        self.psi0 = self.F[0, 4:4 + nv]
 
     def run(self, d_nu: np.ndarray | None) -> None:
         """The velocity recursion from `psi0` with d_ν (4, rows, or None: zero)."""
         self._place_inputs(d_nu)
-        G, dot = self._G, np.dot
-        for block, psi_next in self._steps:
-            dot(G, block, out=psi_next)
+        G_dot = self._G_dot
+        for block, state_next in self._steps:
+            G_dot(block, state_next)
 
 
 class ReliftedRollout(Rollout):
     """Re-lifting after each step: only ν carries over, so step j's block holds the lift's
-    features (`Relift`),
+    factors and features (`Relift`, its factors written by the product),
 
-        F[j] = [ν_j, s_j, |s_j|, q_j = (h_j, s_j²), φ_j, d_ν, u_j, 1]ᵀ
+        F[j] = [f_j, g_j, η̃_j, ν_j, q_j = (h_j, s_j²), φ_j, d_ν, u_j, 1]ᵀ
 
-    and one step is [ν_{j+1}, s_{j+1}] = G·F[j] (G: C_v(A_v ψᵛ + B_v u + c_v) + d_ν and its
-    z-score), then the re-lift of F[j + 1]. The caller writes `nu0` (4, rows); ψᵛ_0 = ψᵛ(ν_0).
-    `lift_with_d`: whether s (the lift's input) includes d_ν (the chain re-lifts its state
-    ν + d_ν) or not (kpio-exact lifts the model's ν and adds d_ν to the state after)."""
+    and one step is [f, g, η̃, ν]_{j+1} = G·F[j] (G: C_v(A_v ψᵛ + B_v u + c_v) + d_ν, the factors of
+    its z-score s, the pose), then the re-lift of F[j + 1]. The caller writes `nu0` (4, rows);
+    ψᵛ_0 = ψᵛ(ν_0). `lift_with_d`: whether s (the lift's input) includes d_ν (the chain re-lifts
+    its state ν + d_ν) or not (kpio-exact lifts the model's ν and adds d_ν to the state after)."""
 
     def __init__(self, model, steps: int, rows: int, *, lift_with_d: bool):
         obs = model.observables
         H, M = obs.n_hydro, obs.n_rbf
-        c_s, c_abs, c_q, c_phi = 4, 8, 12, 16 + H
+        P = H + 4
+        c_eta = 2 * P
+        c_nu, c_q = c_eta + 4, c_eta + 8
+        c_phi = c_q + P
         c_d = c_phi + M
         c_u, c_one = c_d + 4, c_d + 8
         width = c_one + 1
-        super().__init__(model, steps, rows, width, c_d, c_u)
-        F = self.F
+        super().__init__(model, steps, rows, width, c_eta, c_d, c_u)
+        F, op = self.F, self._operand
         F[:, c_one] = 1.0
-        # [ν', s'] = G·F[j]: ν' = A_v[:4] [ν, h, φ] + B_v[:4] u + c_v[:4] + d_ν, s' = (ν' − mean) / std
-        A4, B4, c4 = model.A_v[:4], model.B_v[:4], model.c_v[:4]
-        G = np.zeros((8, width))
-        G[0:4, 0:4] = A4[:, 0:4]
-        G[0:4, c_q:c_q + H] = A4[:, 4:4 + H]
-        G[0:4, c_phi:c_phi + M] = A4[:, 4 + H:]
-        G[0:4, c_u:c_u + 4] = B4
-        G[0:4, c_one] = c4
-        G[0:4, c_d:c_d + 4] = np.eye(4) if lift_with_d else 0.0
-        G[4:8] = G[0:4] / obs.std[:, np.newaxis]
-        G[4:8, c_one] = (c4 - obs.mean) / obs.std
-        G[0:4, c_d:c_d + 4] = np.eye(4)
-        self._G = G
-        op = self._operand
+        relift = Relift(obs, width, rows, 0, c_q, c_phi, c_one, operand=op)
+        # ν' = A_v[:4] [ν, h, φ] + B_v[:4] u + c_v[:4] + d_ν; the factors of s' = (ν' (− d_ν) − mean) / std
+        A4 = model.A_v[:4]
+        velocity = np.zeros((4, width))
+        velocity[:, c_nu:c_nu + 4] = A4[:, 0:4]
+        velocity[:, c_q:c_q + H] = A4[:, 4 + relift.hydro_order]
+        velocity[:, c_phi:c_phi + M] = A4[:, 4 + H:]
+        velocity[:, c_u:c_u + 4] = model.B_v[:4]
+        velocity[:, c_one] = model.c_v[:4]
+        velocity[:, c_d:c_d + 4] = np.eye(4) if lift_with_d else 0.0
+        z_score = velocity / obs.std[:, np.newaxis]
+        z_score[:, c_one] = (model.c_v[:4] - obs.mean) / obs.std
+        velocity[:, c_d:c_d + 4] = np.eye(4)
+        G = np.zeros((c_eta + 8, width))
+        G[0:c_eta] = z_score[relift.factors]
+        self._pose_rows(G, c_eta)
+        G[c_nu:c_nu + 4] = velocity
+        self._G_dot = np.ascontiguousarray(G[:, c_eta:]).dot  # the factors are outputs only
+        self._steps = [(op(F[j, c_eta:]), op(F[j + 1, 0:c_eta + 8]), relift.bind(F[j + 1]))
+                       for j in range(steps)]
         self._mean, self._std = (op(np.repeat(v[:, np.newaxis], rows, axis=1)) for v in (obs.mean, obs.std))
-        relift = Relift(obs, width, rows, c_s, c_abs, c_q, c_phi, c_one, op)
-        self._steps = [(op(F[j]), op(F[j + 1, 0:8]), relift.bind(F[j + 1]).run) for j in range(steps)]
-        self._start = (op(F[0, 0:4]), op(F[0, c_s:c_abs]), relift.bind(F[0]).run)
-        self.nu0 = F[0, 0:4]
+        self._s0 = op(np.zeros((4, rows)))
+        self._factor_index = relift.factors
+        self._start = (op(F[0, c_nu:c_nu + 4]), op(F[0, 0:c_eta]), relift.bind(F[0]))
+        self.nu0 = F[0, c_nu:c_nu + 4]
 
     def run(self, d_nu: np.ndarray | None) -> None:
         """The velocity recursion from ψᵛ(`nu0`) with d_ν (4, rows, or None: zero)."""
-        nu0, s0, relift0 = self._start
-        np.subtract(nu0, self._mean, out=s0)  # s_0 = (ν_0 − mean) / std, as the lift
-        np.divide(s0, self._std, out=s0)
+        nu0, factors0, relift0 = self._start
+        s0 = self._s0
+        np.subtract(nu0, self._mean, s0)  # s_0 = (ν_0 − mean) / std, as the lift
+        np.divide(s0, self._std, s0)
+        s0.take(self._factor_index, 0, factors0, "clip")
         relift0()
         self._place_inputs(d_nu)
-        G, dot = self._G, np.dot
-        for block, nu_s, relift in self._steps:
-            dot(G, block, out=nu_s)
+        G_dot = self._G_dot
+        for block, state_next, relift in self._steps:
+            G_dot(block, state_next)
             relift()
