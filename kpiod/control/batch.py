@@ -22,6 +22,12 @@ import numpy as np
 Q = 8
 
 
+def _operand(block: np.ndarray) -> np.ndarray:
+    """A (…, rows) block as an operand: without its rows axis when there is one row (numpy's
+    matrix-vector product is about twice as fast as an (n, 1) one, a 1-D ufunc cheaper than 2-D)."""
+    return block[..., 0] if block.shape[-1] == 1 else block
+
+
 class Relift:
     """ψᵛ's non-linear features of the z-scored velocity s on a features × rows block
     (`Observables.product_form`, its hydrodynamic terms re-ordered |·|-terms first):
@@ -37,7 +43,7 @@ class Relift:
     `bind(block)` gives the `run` for one block."""
 
     def __init__(self, observables, width: int, rows: int, c_f: int | None, c_q: int, c_phi: int,
-                 c_one: int, c_s: int | None = None, operand=lambda block: block):
+                 c_one: int, c_s: int | None = None):
         index, R = observables.product_form()
         H, M = observables.n_hydro, observables.n_rbf
         self.P = P = H + 4
@@ -57,16 +63,15 @@ class Relift:
         self._R_columns = slice(lo, hi)
         self.R = np.ascontiguousarray(Rt[:, lo:hi])
         self._rows = (c_s, c_f, c_q, c_phi, c_phi + M)
-        self._operand = operand
-        self._e = operand(np.zeros((M, rows)))
+        self._e = _operand(np.zeros((M, rows)))
         self._zero = np.zeros_like(self._e)  # an array operand: cheaper than a scalar's conversion
-        self._factors_scratch = operand(np.zeros((2 * P, rows))) if self._gathered else None
+        self._factors_scratch = _operand(np.zeros((2 * P, rows))) if self._gathered else None
 
     def bind(self, block: np.ndarray):
         """The re-lift of this block (features, rows): a function filling |f_abs|, q and φ from
         the factors (a closure over views made once: no attribute look-ups per call)."""
         c_s, c_f, c_q, c_phi, c_end = self._rows
-        P, op = self.P, self._operand
+        P, op = self.P, _operand
         take = None
         if not self._gathered:
             factors = op(block[c_f:c_f + 2 * P])
@@ -140,12 +145,12 @@ class LiftedBatch:
         self.rot = np.zeros(rows, dtype=np.complex128)
         """e^{iψ} of each row's yaw, refreshed by `heading()`."""
         self._yaw2 = F[c_yaw:c_yaw + 2]
-        self._trig = np.zeros((4, rows))  # [cos ψ, cos ψ, sin ψ, sin ψ]
-        self._rot_parts = self.rot.view(float).reshape(rows, 2).T, self._trig[0::2]  # (cos, sin) rows
+        trig = np.zeros((4, rows))  # [cos ψ, cos ψ, sin ψ, sin ψ]
+        self._rot_parts = self.rot.view(float).reshape(rows, 2).T, trig[0::2]  # (cos, sin) rows
+        self._heading = (_operand(self._yaw2), _operand(trig[0:2]), _operand(trig[2:4]))
+        self._yaw_features = (_operand(F[c_pair:c_pair + 4]), _operand(trig), _operand(F[c_P:c_P + 4]))
+        self._product = (_operand(F), _operand(np.zeros((S, rows))), _operand(F[0:S]))
         self._pairs = F[c_pair:c_pair + 4]
-        self._P = F[c_P:c_P + 4]
-        self._next = np.zeros((S, rows))
-        self._state = F[0:S]
         self._outputs_t = F[0:8].T
         self._G = G = np.zeros((S, F.shape[0]))
         G[0:4, 0:4] = np.eye(4)
@@ -165,16 +170,18 @@ class LiftedBatch:
 
     def heading(self) -> np.ndarray:
         """Refresh cos ψ, sin ψ of each row's yaw; return `rot` = e^{iψ} (rows,)."""
-        np.cos(self._yaw2, out=self._trig[0:2])
-        np.sin(self._yaw2, out=self._trig[2:4])
+        yaw2, cos2, sin2 = self._heading
+        np.cos(yaw2, cos2)
+        np.sin(yaw2, sin2)
         np.copyto(*self._rot_parts)
         return self.rot
 
     def step(self) -> None:
         """One model step of every row with the correction, with the heading as last refreshed."""
-        np.multiply(self._pairs, self._trig, out=self._P)
-        np.dot(self._G, self.F, out=self._next)
-        np.copyto(self._state, self._next)
+        np.multiply(*self._yaw_features)
+        F, next_state, state = self._product
+        self._G.dot(F, next_state)
+        np.copyto(state, next_state)
 
     def start(self, eta: np.ndarray, nu: np.ndarray) -> None:
         """Every row at η (4,), ψᵛ(ν) (ν (4,)), d = 0."""
@@ -281,7 +288,7 @@ class Rollout:
         self._c_eta = c_eta
         self.eta0 = F[0, c_eta:c_eta + 4]
         """η_0 of each row (4, rows), written by the caller."""
-        op = self._operand
+        op = _operand
         c_nu = c_eta + 4
         self._result = np.zeros((rows, 8))
         self._result_eta = self._result[:, 0:4].T
@@ -289,7 +296,7 @@ class Rollout:
         self._last = F[T, c_eta:c_eta + 8].T  # [η̃_T, ν_T] (rows, 8)
         self._yaw = op(F[0:T, c_eta + 3])  # ψ̃_j (T, rows)
         self._headings = op(np.zeros((T, rows)))  # ψ_j with d_ψ
-        self._step_numbers = op(np.arange(T, dtype=float)[:, np.newaxis])
+        self._step_numbers = op(np.repeat(np.arange(T, dtype=float)[:, np.newaxis], rows, axis=1))  # j
         self._T = np.array(float(T))
         self._shift = np.zeros((4, rows))  # T·d_η
         heading = np.zeros((T, rows), dtype=np.complex128)
@@ -307,10 +314,6 @@ class Rollout:
             self._xy_sum_out = self._xy_sum.reshape(())
         else:
             self._xy_sum_out = self._xy_sum
-
-    def _operand(self, block: np.ndarray) -> np.ndarray:
-        """A (features, rows) block as the recursion's operand: a vector for one row."""
-        return block[:, 0] if self.rows == 1 else block
 
     def _pose_rows(self, G: np.ndarray, row: int) -> None:
         """η̃' = η̃ + Δt·[0, 0, w, r] into rows row … row + 4 of G (columns as in F)."""
@@ -363,7 +366,7 @@ class LinearRollout(Rollout):
         G[4:, c_u:c_u + 4] = model.B_v
         G[4:, c_one] = model.c_v
         self._G_dot = G.dot
-        op = self._operand
+        op = _operand
         self._steps = [(op(self.F[j]), op(self.F[j + 1, 0:4 + nv])) for j in range(steps)]
         self.psi0 = self.F[0, 4:4 + nv]
 
@@ -379,7 +382,7 @@ class ReliftedRollout(Rollout):
     """Re-lifting after each step: only ν carries over, so step j's block holds the lift's
     factors and features (`Relift`, its factors written by the product),
 
-        F[j] = [f_j, g_j, η̃_j, ν_j, q_j = (h_j, s_j²), φ_j, d_ν, u_j, 1]ᵀ
+        F[j] = [f_j, g_j, η̃_j, ν_j, q_j = (h_j, s_j²), 1, φ_j, d_ν, u_j]ᵀ
 
     and one step is [f, g, η̃, ν]_{j+1} = G·F[j] (G: C_v(A_v ψᵛ + B_v u + c_v) + d_ν, the factors of
     its z-score s, the pose), then the re-lift of F[j + 1]. The caller writes `nu0` (4, rows);
@@ -392,14 +395,15 @@ class ReliftedRollout(Rollout):
         P = H + 4
         c_eta = 2 * P
         c_nu, c_q = c_eta + 4, c_eta + 8
-        c_phi = c_q + P
+        c_one = c_q + P  # R·[s, q, 1] reads the 4 + 8 + P + 1 columns from g's s on
+        c_phi = c_one + 1
         c_d = c_phi + M
-        c_u, c_one = c_d + 4, c_d + 8
-        width = c_one + 1
+        c_u = c_d + 4
+        width = c_u + 4
         super().__init__(model, steps, rows, width, c_eta, c_d, c_u)
-        F, op = self.F, self._operand
+        F, op = self.F, _operand
         F[:, c_one] = 1.0
-        relift = Relift(obs, width, rows, 0, c_q, c_phi, c_one, operand=op)
+        relift = Relift(obs, width, rows, 0, c_q, c_phi, c_one)
         # ν' = A_v[:4] [ν, h, φ] + B_v[:4] u + c_v[:4] + d_ν; the factors of s' = (ν' (− d_ν) − mean) / std
         A4 = model.A_v[:4]
         velocity = np.zeros((4, width))

@@ -12,8 +12,8 @@ delayed-innovation chain under model error (notes/koopman.md §3).
 
 The rollout is the model step of `KoopmanModel.step` split in two (`control/batch.py`
 `Rollout`; the pose never feeds back): the velocity recursion step by step (re-lifted: ψᵛ(ν) of
-the model's new ν, via `Observables.product_form`, then d_ν added), the pose summed over the
-whole trajectory in a few array operations.
+the model's new ν, via `Observables.product_form`, then d_ν added) with depth and yaw summed in
+the same product, the rotated horizontal rates summed over the whole trajectory after.
 """
 
 from __future__ import annotations
@@ -42,8 +42,9 @@ class ExactPredictor:
                                 else LinearRollout(model, T, 1))
         lags = np.arange(T - 1, -1, -1, dtype=np.intp)[:, None]  # step j: u[k−τ+1+j] = ago(T−1−j)
         self._commands = self.commands.reader(lags, roll.commands, entry_axis=1)
-        links = self.observer.links
-        self._start = (roll.nu0, links.nu) if relift else (roll.psi0, links.psi)
+        obs = self.observer
+        self._start = (roll.nu0, obs.links.nu) if relift else (roll.psi0, obs.links.psi)
+        self._d = (obs.d[4:8], obs.d[0:4]) if integral else (None, None)  # (d_ν, d_η)
         self._prediction_row = self.prediction[np.newaxis, :]
 
     def reset(self, y, u0=None) -> None:
@@ -58,13 +59,12 @@ class ExactPredictor:
             self.prediction[:] = obs.y_links[0]
             return
         obs.advance(self.commands.ago(self.tau - 1))  # u[k−τ] drives x[k] → x[k+1]
-        roll, (start, state) = self._rollout, self._start
+        roll, (d_nu, d_eta) = self._rollout, self._d
         self._commands.read()
-        np.copyto(start, state)
+        np.copyto(*self._start)
         np.copyto(roll.eta0, obs.eta)
-        d = obs.d if obs.integral else None
-        roll.run(None if d is None else d[4:8])
-        roll.pose(None if d is None else d[0:4], self._prediction_row)
+        roll.run(d_nu)
+        roll.pose(d_eta, self._prediction_row)
 
     def advance(self, u_applied) -> None:
         self.commands.push(u_applied)
