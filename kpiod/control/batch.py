@@ -34,13 +34,18 @@ class Relift:
 
         f = [s_a …, s],  g = [s_b …, s]     the factors (P = H + 4 each), f's first n_abs in place
         f[:n_abs] ← |f[:n_abs]|             (the |s_a| of the terms |s_a|·s_a)
-        q = f ⊙ g = [h, s²],   φ = exp(min(R·[s, q, 1], 0))
+        q = f ⊙ g = [h, s²],   φ = exp(R·[s, q, 1])
 
     Row i of f (of g) is component `factors[i]` (`factors[P + i]`) of s; row i of h is the model's
     hydrodynamic term `hydro_order[i]`. The factors are either gathered from the block's s rows
     (`c_s` given: one take per run; none when they are s itself, as without hydrodynamic terms)
     or written by the owner's product G·F (c_s None: rows of G, s is then g's last four rows).
-    `bind(block)` gives the `run` for one block."""
+    `bind(block)` gives the `run` for one block.
+
+    The lift's round-off guard exp(min(·, 0)) is left out: the expanded ‖s − c‖² can only come out
+    negative when s is within round-off of a centre, where φ then exceeds 1 by O(ε) — a deviation
+    of the size the rollout's own round-off already has — and the guard would cost a sixth of a
+    re-lifted step."""
 
     def __init__(self, observables, width: int, rows: int, c_f: int | None, c_q: int, c_phi: int,
                  c_one: int, c_s: int | None = None):
@@ -64,7 +69,6 @@ class Relift:
         self.R = np.ascontiguousarray(Rt[:, lo:hi])
         self._rows = (c_s, c_f, c_q, c_phi, c_phi + M)
         self._e = _operand(np.zeros((M, rows)))
-        self._zero = np.zeros_like(self._e)  # an array operand: cheaper than a scalar's conversion
         self._factors_scratch = _operand(np.zeros((2 * P, rows))) if self._gathered else None
 
     def bind(self, block: np.ndarray):
@@ -81,9 +85,9 @@ class Relift:
             factors, take, index = self._factors_scratch, op(block[c_s:c_s + 4]).take, self.factors
         f, g = (op(block[c_s:c_s + 4]),) * 2 if factors is None else (factors[:P], factors[P:])
         f_abs = f[:self.n_abs] if self.n_abs else None
-        q, R_dot, R_operand, e, zero, phi = (op(block[c_q:c_q + P]), self.R.dot, op(block[self._R_columns]),
-                                             self._e, self._zero, op(block[c_phi:c_end]))
-        absolute, multiply, minimum, exp = np.absolute, np.multiply, np.minimum, np.exp
+        q, R_dot, R_operand, e, phi = (op(block[c_q:c_q + P]), self.R.dot, op(block[self._R_columns]),
+                                       self._e, op(block[c_phi:c_end]))
+        absolute, multiply, exp = np.absolute, np.multiply, np.exp
 
         def run() -> None:
             if take is not None:
@@ -91,8 +95,7 @@ class Relift:
             if f_abs is not None:
                 absolute(f_abs, f_abs)
             multiply(f, g, q)
-            R_dot(R_operand, e)
-            minimum(e, zero, out=e)  # round-off guard: ‖s − c‖² ≥ 0
+            R_dot(R_operand, e)  # e: R's operand may span φ (the links' layout)
             exp(e, phi)
 
         return run
