@@ -10,9 +10,11 @@ Every block is features × rows (one column per row), so every operand is a cont
 one step is one product G·F over all rows. The yaw enters through the features ν_x·cos ψ,
 ν_y·cos ψ, ν_x·sin ψ, ν_y·sin ψ (one product of two whole blocks), on which J(ψ)·ν is linear.
 `LiftedBatch` (the chain's links) steps rows one tick at a time with an observer's correction;
-`Rollout` rolls rows over many steps, the velocity first and the pose after. Re-lifting uses
-`Observables.product_form` (`Relift`). Everything is preallocated; no numpy memory is allocated
-per step.
+`Rollout` rolls rows over many steps, the velocity with depth and yaw step by step, the rotated
+horizontal rates summed after. Re-lifting uses `Observables.product_form` (`Relift`). Everything
+is preallocated; no numpy memory is allocated per step. Per-step paths call numpy with positional
+outputs on views made once (keyword arguments and fresh views cost a few hundred ns a call, the
+size of the arithmetic on these blocks).
 """
 
 from __future__ import annotations
