@@ -315,10 +315,7 @@ class Rollout:
                              F[0:T, c_nu:c_nu + 2].transpose(0, 2, 1))
         self._dt_ones = np.full(T, dt, dtype=np.complex128)
         self._xy_sum = np.zeros(rows, dtype=np.complex128)
-        if rows == 1:
-            self._xy_sum_out = self._xy_sum.reshape(())
-        else:
-            self._xy_sum_out = self._xy_sum
+        self._xy_sum_out = self._xy_sum.reshape(()) if rows == 1 else self._xy_sum  # vector·vector: 0-d
 
     def _pose_rows(self, G: np.ndarray, row: int) -> None:
         """η̃' = η̃ + Δt·[0, 0, w, r] into rows row … row + 4 of G (columns as in F)."""
