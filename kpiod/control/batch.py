@@ -19,6 +19,8 @@ size of the arithmetic on these blocks).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 Q = 8
@@ -73,7 +75,7 @@ class Relift:
         self._e = _operand(np.zeros((M, rows)))
         self._factors_scratch = _operand(np.zeros((2 * P, rows))) if self._gathered else None
 
-    def bind(self, block: np.ndarray):
+    def bind(self, block: np.ndarray) -> Callable[[], None]:
         """The re-lift of this block (features, rows): a function filling |f_abs|, q and φ from
         the factors (a closure over views made once: no attribute look-ups per call)."""
         c_s, c_f, c_q, c_phi, c_end = self._rows
