@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import math
+import operator
 import os
 import selectors
 import signal
@@ -36,7 +37,7 @@ from kpiod.io.links import RX_SOURCES, LinkPlan, Links, plan_links
 from kpiod.io.realtime import configure_realtime, freeze_heap, thaw_heap
 from kpiod.io.signing import FrameSigner, SigningKeyError, load_signing_key
 from kpiod.io.status import NS_PER_S, MonotonicNs, Transport
-from kpiod.record.format import ARRAY_SUMMARY_CHANNELS, Channel, can_payload, encode_tick_frames
+from kpiod.record.format import ARRAY_SUMMARY_CHANNELS, Channel, can_payload
 from kpiod.record.writer import RecordingWriter
 from kpiod.sdnotify import SdNotifier
 
@@ -55,6 +56,8 @@ _RX_CHANNEL = {
     "topside": Channel.RX_TOPSIDE,
     "ctl": Channel.RX_CTL,
 }
+_rx_lists = operator.attrgetter(*RX_SOURCES)
+"""An ``Rx``'s chunk lists per source, in ``RX_SOURCES`` order."""
 SELECT_SLACK_NS = 1_500_000
 """epoll rounds its timeout up to whole ms: the selector sleeps until this close to the
 deadline, ``time.sleep`` (clock_nanosleep, ns resolution) does the rest."""
@@ -284,10 +287,18 @@ class Shell:
         self._recorder = recorder
         self._signer = signer
         self._timing = TimingWindow(max(1, round(rate_hz)))
-        self._seq: dict[int, int] = {}
-        self._summary_parts = [(ARRAY_SUMMARY_CHANNELS[name], values) for name, values
-                               in getattr(core, "summary_parts", {}).items()]
-        """(channel, the core's float64 view) per summary part, recorded as its bytes."""
+        summary_parts = getattr(core, "summary_parts", {})
+        self._summary_parts = list(summary_parts.values())
+        """The core's float64 view per summary part, recorded as its bytes."""
+        self._tick_channels = (
+            Channel.TICK,
+            *(_RX_CHANNEL[name] for name in RX_SOURCES),
+            Channel.TX_AUTOPILOT, Channel.TX_CAN, Channel.TX_DVL, Channel.TX_CTL,
+            *(ARRAY_SUMMARY_CHANNELS[name] for name in summary_parts),
+            Channel.EVENT,
+            Channel.TIMING,
+        )
+        """The channels of a tick's frames, in the order ``_record`` gives their payloads."""
         self._links_up = {link.status.name: link.status.up for link in links.all()}
         self._status_text = ""
         self.signal: str | None = None
@@ -377,20 +388,22 @@ class Shell:
                     link.write(item)
 
     def _record(self, slot: Slot, rx: Any, tx: Any, events: list, compute_ns: int) -> None:
-        """Everything the tick saw and did, stamped with its ``now_ns`` (docs/recording.md)."""
+        """Everything the tick saw and did, stamped with its ``now_ns`` (docs/recording.md),
+        handed to the recorder as it is — the writer thread encodes it (the rx and tx lists
+        and the events are this tick's own; the summaries are copied)."""
         assert self._recorder is not None
-        items: list[tuple[int, Any]] = [(Channel.TICK, {"late": slot.late, "signal": self.signal})]
-        for name in RX_SOURCES:
-            channel = _RX_CHANNEL[name]
-            items += [(channel, chunk) for chunk in getattr(rx, name)]
-        items += [(Channel.TX_AUTOPILOT, frame) for frame in tx.autopilot]
-        items += [(Channel.TX_CAN, can_payload(can_id, data)) for can_id, data in tx.can]
-        items += [(Channel.TX_DVL, command) for command in tx.dvl]
-        items += [(Channel.TX_CTL, reply) for reply in tx.ctl]
-        items += [(channel, values.tobytes()) for channel, values in self._summary_parts]
-        items += [(Channel.EVENT, event) for event in events]
-        items.append((Channel.TIMING, {"late_ns": slot.late_ns, "compute_ns": compute_ns}))
-        self._recorder.put_tick(encode_tick_frames(slot.start_ns, slot.tick, items, self._seq))
+        payloads = (
+            ({"late": slot.late, "signal": self.signal},),
+            *_rx_lists(rx),
+            tx.autopilot,
+            tx.can and [can_payload(can_id, data) for can_id, data in tx.can],
+            tx.dvl,
+            tx.ctl,
+            *[(values.tobytes(),) for values in self._summary_parts],
+            events,
+            ({"late_ns": slot.late_ns, "compute_ns": compute_ns},),
+        )
+        self._recorder.put_tick(slot.start_ns, slot.tick, self._tick_channels, payloads)
         self._recorder.end_tick(slot.tick, slot.start_ns)
 
     def _watch_links(self, tick: int) -> None:

@@ -21,7 +21,7 @@ import hashlib
 import re
 import struct
 import zlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
@@ -304,35 +304,36 @@ class FrameEncoder:
 
     def frame(self, mono_ns: int, tick: int, channel: int, seq: int, payload: Any) -> bytes:
         """One framed record: head (sync, length, CRC-32) and the msgpack body."""
-        body = self._pack((mono_ns, tick, channel, seq, payload))
-        length = len(body)
-        if length > MAX_BODY_BYTES:
-            raise ValueError(f"frame body of {length} bytes exceeds {MAX_BODY_BYTES}")
-        return self._head(SYNC, length, zlib.crc32(body)) + body
+        return self.tick(mono_ns, tick, (channel,), ((payload,),), {channel: seq})
 
-    def tick_frames(self, mono_ns: int, tick: int, items: list[tuple[int, Any]],
-                    seq: dict[int, int]) -> list[bytes]:
-        """The framed records of one loop tick: ``items`` (channel, payload) in order, all
-        stamped ``mono_ns`` and ``tick``, each numbered by ``seq`` (per-channel next sequence
-        number, advanced here). The same bytes as ``frame`` per item, in one call."""
+    def tick(self, mono_ns: int, tick: int, channels: Sequence[int],
+             payloads: Sequence[Sequence[Any]], seq: dict[int, int]) -> bytes:
+        """The framed records of one loop tick, one after the other: per channel of
+        ``channels`` in order, one frame per item of the matching entry of ``payloads`` (an
+        empty entry makes none), all stamped ``mono_ns`` and ``tick``, numbered by ``seq``
+        (per-channel next sequence number, advanced here) — the bytes of ``frame`` per item."""
         pack, head, crc32 = self._pack, self._head, zlib.crc32
-        frames = []
-        for channel, payload in items:
+        parts: list[bytes] = []
+        append = parts.append
+        for channel, items in zip(channels, payloads, strict=True):
+            if not items:
+                continue
             n = seq.get(channel, 0)
-            seq[channel] = n + 1
-            body = pack((mono_ns, tick, channel, n, payload))
-            length = len(body)
-            if length > MAX_BODY_BYTES:
-                raise ValueError(f"frame body of {length} bytes exceeds {MAX_BODY_BYTES}")
-            frames.append(head(SYNC, length, crc32(body)) + body)
-        return frames
+            for payload in items:
+                body = pack((mono_ns, tick, channel, n, payload))
+                length = len(body)
+                if length > MAX_BODY_BYTES:
+                    raise ValueError(f"frame body of {length} bytes exceeds {MAX_BODY_BYTES}")
+                append(head(SYNC, length, crc32(body)))
+                append(body)
+                n += 1
+            seq[channel] = n
+        return b"".join(parts)
 
 
-_LOOP_ENCODER = FrameEncoder()
-encode_frame = _LOOP_ENCODER.frame
-"""The loop thread's encoder: ``encode_frame(mono_ns, tick, channel, seq, payload) -> bytes``."""
-encode_tick_frames = _LOOP_ENCODER.tick_frames
-"""The loop thread's encoder, a tick at once: ``encode_tick_frames(mono_ns, tick, items, seq)``."""
+encode_frame = FrameEncoder().frame
+"""A shared encoder for one-off frames from one thread (tests, tools):
+``encode_frame(mono_ns, tick, channel, seq, payload) -> bytes``."""
 
 
 def encode_header(header: RecordingHeader) -> bytes:

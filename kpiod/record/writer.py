@@ -1,13 +1,17 @@
-"""The recording writer: the loop queues encoded frames, one writer thread appends them.
+"""The recording writer: the loop queues each tick's records, one writer thread encodes and appends them.
 
-The loop thread calls ``put(frame)`` (never blocks: a frame that finds the bounded queue full is
-dropped and counted) and ``end_tick(tick, mono_ns)`` once per tick, which hands the tick's frames
-to the writer thread as one batch on a ``queue.SimpleQueue`` — the loop and the thread share no
-lock, so the loop never waits for the thread (nor for the GIL convoy a shared lock would make).
-The thread drains every batch waiting with one ``os.write`` on an ``O_APPEND`` descriptor and
-then rests ``write_interval_s`` (20 ms, half a 25 Hz tick), so a loop that runs ticks back to
-back (a replay, a lockstep simulation) has its frames written in large chunks and the thread
-takes the GIL about 50 times a second, not once per tick. It ``fsync``s about once per
+Once per tick the loop thread calls ``put_tick(mono_ns, tick, channels, payloads)`` with the
+tick's payloads unencoded — a reference handed over, no copy, no encoding — and
+``end_tick(tick, mono_ns)``, which books the tick's drops (``put(frame)`` queues one frame
+already encoded). A tick goes on a ``queue.SimpleQueue`` whole, or, when the bounded queue
+lacks room for all its frames, is dropped whole and counted: the loop never blocks. The loop and
+the thread share no lock, so the loop never waits for the thread (nor for the GIL convoy a shared
+lock would make). The thread numbers and encodes the ticks waiting (`FrameEncoder.tick`, the
+bytes the loop would have made), appends them with one ``os.write`` on an ``O_APPEND``
+descriptor and then rests ``write_interval_s`` (20 ms, half a 25 Hz tick): in the daemon it
+encodes each tick while the loop waits for the next one; a loop that runs ticks back to back (a
+replay, a lockstep simulation) has its frames encoded and written in large batches, the thread
+taking the GIL about 50 times a second, not once per tick. It ``fsync``s about once per
 ``fsync_interval_s``, rotates to a new segment (each with its own header, so each replays alone)
 when ``rotate_bytes`` would be exceeded, and writes a ``dropout`` record (lost count, first and
 last tick) after the queue overflowed. The writer thread is the only code that touches the disk.
@@ -20,9 +24,10 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 from kpiod.record.format import (
     SEGMENT_SUFFIX,
@@ -53,7 +58,9 @@ def recording_name(wall_ns: int) -> str:
 @dataclasses.dataclass(slots=True)
 class WriterStats:
     """Counters of one recording. Frames and bytes include dropout records; ``bytes_written``
-    includes segment headers. ``frames_lost_io`` counts frames of writes that failed."""
+    includes segment headers. ``frames_lost_io`` counts frames of writes that failed,
+    ``frames_lost_encode`` those of ticks with a payload msgpack cannot encode
+    (``encode_errors`` such ticks)."""
 
     frames_queued: int = 0
     frames_dropped: int = 0
@@ -64,27 +71,39 @@ class WriterStats:
     segments: int = 0
     write_errors: int = 0
     frames_lost_io: int = 0
+    encode_errors: int = 0
+    frames_lost_encode: int = 0
     queue_high_water: int = 0
     last_error: str = ""
 
 
 @dataclasses.dataclass(slots=True)
 class _Dropout:
+    """Frames the queue refused between two ticks; ``skipped``: per channel, the sequence
+    numbers the refused ticks' frames would have had (the writer thread skips them: a gap)."""
+
     lost: int
     first_tick: int
     last_tick: int
     mono_ns: int
+    skipped: dict[int, int] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(slots=True)
-class _Batch:
-    """What the loop hands the writer thread: frames, the drops booked with them, and for
-    ``flush`` / ``close`` the event to set once written / whether to stop."""
+class _Request:
+    """``flush`` / ``close`` handed to the writer thread: the event to set once everything
+    queued before it is written, and whether to stop then."""
 
-    frames: list[bytes]
-    dropout: _Dropout | None = None
-    done: threading.Event | None = None
+    done: threading.Event | None
     closing: bool = False
+
+
+_Chunk = tuple[bytes, int]
+"""Encoded frames one after the other, and how many (``put`` queues one frame)."""
+_Tick = tuple[int, int, Sequence[int], Sequence[Sequence[Any]], int]
+"""A tick's records to encode: mono_ns, tick, channels, payloads, frame count (``put_tick``)."""
+_Item = _Chunk | _Tick | _Dropout | _Request
+"""What the loop hands the writer thread, in order."""
 
 
 class RecordingWriter:
@@ -121,14 +140,13 @@ class RecordingWriter:
         self._write = write
         self._fsync = fsync
         self._monotonic = monotonic
-        self._batches: queue.SimpleQueue[_Batch] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[_Item] = queue.SimpleQueue()
         self._stats = WriterStats()
         self.segment_paths: list[Path] = []
         # loop thread only
-        self._frames: list[bytes] = []
         self._closed = False
         self._tick_drops = 0
-        self._dropout: _Dropout | None = None
+        self._skipped: dict[int, int] = {}
         self._last_tick = -1
         self._last_mono_ns = header.mono_ns
         # written by the writer thread only, read by the loop: frames handed over minus this is
@@ -137,7 +155,8 @@ class RecordingWriter:
         self._stopped = False
         # writer thread only
         self._encoder = FrameEncoder()
-        self._dropout_seq = 0
+        self._seq: dict[int, int] = {}
+        """Per channel, the next sequence number (of ``put_tick`` records and dropouts)."""
         self._fd = -1
         self._segment_bytes = 0
         self._header_bytes = 0
@@ -155,36 +174,57 @@ class RecordingWriter:
     # --- loop thread -------------------------------------------------------------------------
 
     def put(self, frame: bytes) -> bool:
-        """Queue one encoded frame; False (and counted) when the queue is full or closed."""
-        return self.put_tick([frame]) == 1
+        """Queue one encoded frame (numbered by the caller); False (and counted) when the
+        queue is full or closed."""
+        if not self._admit(1):
+            return False
+        self._queue.put((frame, 1))
+        return True
 
-    def put_tick(self, frames: list[bytes]) -> int:
-        """Queue a tick's encoded frames in order; those that find the queue full (or the writer
-        closed) are dropped and counted. Returns how many were queued."""
+    def put_tick(self, mono_ns: int, tick: int, channels: Sequence[int],
+                 payloads: Sequence[Sequence[Any]]) -> bool:
+        """Queue one loop tick's records unencoded: per channel of ``channels``, one frame per
+        item of the matching ``payloads`` entry, stamped ``mono_ns`` and ``tick``
+        (`FrameEncoder.tick`); the writer thread numbers (per channel, over the recording) and
+        encodes them later, so the payloads must not change after this call. The tick is
+        queued whole, or — when the queue lacks room for all its frames, or the writer is
+        closed — dropped whole and counted, its sequence numbers skipped; True when queued."""
+        if len(channels) != len(payloads):
+            raise ValueError(f"{len(payloads)} payload entries for {len(channels)} channels")
+        count = sum(map(len, payloads))
+        if not self._admit(count):
+            for channel, items in zip(channels, payloads, strict=True):
+                if items:
+                    self._skipped[channel] = self._skipped.get(channel, 0) + len(items)
+            return False
+        self._queue.put((mono_ns, tick, channels, payloads, count))
+        return True
+
+    def _admit(self, count: int) -> bool:
+        """Whether ``count`` more frames fit the queue (counted as queued), else count them
+        as this tick's drops."""
         stats = self._stats
-        depth = stats.frames_queued - self._taken
-        room = 0 if self._closed else max(0, self._capacity - depth)
-        accepted = frames if len(frames) <= room else frames[:room]
-        self._tick_drops += len(frames) - len(accepted)
-        if accepted:
-            self._frames += accepted
-            stats.frames_queued += len(accepted)
-            if depth + len(accepted) > stats.queue_high_water:
-                stats.queue_high_water = depth + len(accepted)
-        return len(accepted)
+        depth = stats.frames_queued - self._taken + count
+        if depth > self._capacity or self._closed or self._stopped:
+            self._tick_drops += count
+            return False
+        stats.frames_queued += count
+        if depth > stats.queue_high_water:
+            stats.queue_high_water = depth
+        return True
 
     def end_tick(self, tick: int, mono_ns: int) -> None:
-        """Mark the end of loop tick ``tick`` (stamped ``mono_ns``): the writer thread writes
-        everything queued so far."""
-        self._fold_drops(tick, mono_ns)
-        self._hand_over()
+        """Mark the end of loop tick ``tick`` (stamped ``mono_ns``): the frames dropped since the
+        last ``end_tick`` are booked on it, for the writer thread's next dropout record."""
+        if self._tick_drops:
+            self._book_drops(tick, mono_ns)
         self._last_tick = tick
         self._last_mono_ns = mono_ns
 
     def flush(self, timeout: float | None = None) -> bool:
         """Wait until everything queued so far is written (not fsynced); False on timeout."""
         done = threading.Event()
-        self._hand_over(done=done)
+        self._request(_Request(done))
         return done.wait(timeout)
 
     def close(self, timeout: float | None = None) -> bool:
@@ -192,32 +232,27 @@ class RecordingWriter:
         the writer thread. Drops since the last ``end_tick`` are booked on the next tick.
         False if the thread did not finish within ``timeout``."""
         if not self._closed:
-            self._fold_drops(self._last_tick + 1, self._last_mono_ns)
-            self._hand_over(closing=True)
+            if self._tick_drops:
+                self._book_drops(self._last_tick + 1, self._last_mono_ns)
+            self._request(_Request(None, closing=True))
             self._closed = True
         self._thread.join(timeout)
         return not self._thread.is_alive()
 
-    def _hand_over(self, done: threading.Event | None = None, closing: bool = False) -> None:
+    def _request(self, request: _Request) -> None:
         if self._closed or self._stopped:
-            if done is not None:
-                done.set()
+            if request.done is not None:
+                request.done.set()
             return
-        self._batches.put(_Batch(self._frames, self._dropout, done, closing))
-        self._frames, self._dropout = [], None
+        self._queue.put(request)
 
-    def _fold_drops(self, tick: int, mono_ns: int) -> None:
-        """Book the frames dropped during ``tick`` into the pending dropout."""
-        if not self._tick_drops:
-            return
+    def _book_drops(self, tick: int, mono_ns: int) -> None:
+        """Count the frames dropped during ``tick`` and hand them to the writer thread."""
         self._stats.frames_dropped += self._tick_drops
-        if self._dropout is None:
-            self._dropout = _Dropout(self._tick_drops, tick, tick, mono_ns)
-        else:
-            self._dropout.lost += self._tick_drops
-            self._dropout.last_tick = tick
-            self._dropout.mono_ns = mono_ns
+        if not (self._closed or self._stopped):
+            self._queue.put(_Dropout(self._tick_drops, tick, tick, mono_ns, self._skipped))
         self._tick_drops = 0
+        self._skipped = {}
 
     @property
     def stats(self) -> WriterStats:
@@ -253,38 +288,67 @@ class RecordingWriter:
         finally:
             os.close(self._fd)
             self._stopped = True
-            while not self._batches.empty():  # nobody will write these: wake their waiters
-                batch = self._batches.get_nowait()
-                if batch.done is not None:
-                    batch.done.set()
+            while not self._queue.empty():  # nobody will write these: wake their waiters
+                item = self._queue.get_nowait()
+                if isinstance(item, _Request) and item.done is not None:
+                    item.done.set()
 
     def _serve(self) -> None:
-        """Write every batch waiting at once (one write), fsync when due, until closed."""
+        """Encode and write everything waiting at once (one write, the dropouts among it merged
+        into one record after its frames), fsync when due, until closed."""
         while True:
             try:
-                batches = [self._batches.get(timeout=self._seconds_to_fsync())]
+                items = [self._queue.get(timeout=self._seconds_to_fsync())]
             except queue.Empty:
                 self._fsync_if_due(force=False)
                 continue
-            while not self._batches.empty():
-                batches.append(self._batches.get_nowait())
-            frames: list[bytes] = []
+            while not self._queue.empty():
+                items.append(self._queue.get_nowait())
+            chunks: list[_Chunk] = []
             dropout: _Dropout | None = None
-            for batch in batches:
-                frames += batch.frames
-                dropout = _merge(dropout, batch.dropout)
-            self._taken += len(frames)
+            requests: list[_Request] = []
+            taken = 0
+            for item in items:
+                if isinstance(item, _Dropout):
+                    for channel, skipped in item.skipped.items():
+                        self._seq[channel] = self._seq.get(channel, 0) + skipped
+                    dropout = _merge(dropout, item)
+                elif isinstance(item, _Request):
+                    requests.append(item)
+                else:
+                    taken += item[-1]
+                    chunk = item if len(item) == 2 else self._encode(*item)
+                    if chunk is not None:
+                        chunks.append(chunk)
+            self._taken += taken
             if dropout is not None:
-                frames.append(self._dropout_frame(dropout))
-            self._append_frames(frames)
-            closing = any(batch.closing for batch in batches)
+                chunks.append((self._dropout_frame(dropout), 1))
+            self._append_chunks(chunks)
+            closing = any(request.closing for request in requests)
             self._fsync_if_due(force=closing)
-            for batch in batches:
-                if batch.done is not None:
-                    batch.done.set()
+            for request in requests:
+                if request.done is not None:
+                    request.done.set()
             if closing:
                 return
             time.sleep(self._write_interval_s)
+
+    def _encode(self, mono_ns: int, tick: int, channels: Sequence[int],
+                payloads: Sequence[Sequence[Any]], count: int) -> _Chunk | None:
+        """A queued tick's frames; None when a payload cannot be encoded: the tick's frames are
+        lost (counted, their sequence numbers skipped), the recording goes on."""
+        seq = self._seq
+        before = dict(seq)
+        try:
+            return self._encoder.tick(mono_ns, tick, channels, payloads, seq), count
+        except Exception as error:  # a bad payload must not stop the recording
+            self._seq = seq = before
+            for channel, items in zip(channels, payloads, strict=True):
+                seq[channel] = seq.get(channel, 0) + len(items)
+            self._stats.encode_errors += 1
+            self._stats.frames_lost_encode += count
+            self._stats.last_error = f"tick {tick}: {type(error).__name__}: {error}"
+            return None
 
     def _dropout_frame(self, dropout: _Dropout) -> bytes:
         payload = {
@@ -292,10 +356,9 @@ class RecordingWriter:
             "first_tick": dropout.first_tick,
             "last_tick": dropout.last_tick,
         }
-        frame = self._encoder.frame(
-            dropout.mono_ns, dropout.last_tick, Channel.DROPOUT, self._dropout_seq, payload
+        frame = self._encoder.tick(
+            dropout.mono_ns, dropout.last_tick, (Channel.DROPOUT,), ((payload,),), self._seq
         )
-        self._dropout_seq += 1
         self._stats.dropout_records += 1
         return frame
 
@@ -324,42 +387,41 @@ class RecordingWriter:
         self._dirty = False
         self._last_fsync_s = self._monotonic()
 
-    def _append_frames(self, frames: list[bytes]) -> None:
-        """Write frames in as few writes as rotation allows (one, unless this batch rotates);
-        a failed write is counted."""
-        if self._rotate_bytes is None or \
-                self._segment_bytes + sum(map(len, frames)) <= self._rotate_bytes:
-            self._write_chunk(frames)
+    def _append_chunks(self, chunks: list[_Chunk]) -> None:
+        """Write chunks in as few writes as rotation allows (one, unless this batch rotates: a
+        chunk that would take the segment past ``rotate_bytes`` starts the next one, so a tick's
+        frames stay in one segment); a failed write is counted."""
+        rotate_bytes = self._rotate_bytes
+        if rotate_bytes is None or \
+                self._segment_bytes + sum(len(data) for data, _ in chunks) <= rotate_bytes:
+            self._write_chunks(chunks)
             return
-        chunk: list[bytes] = []
-        chunk_bytes = 0
-        for frame in frames:
-            size = self._segment_bytes + chunk_bytes
-            if (
-                self._rotate_bytes is not None
-                and size + len(frame) > self._rotate_bytes
-                and size > self._header_bytes
-            ):
-                self._write_chunk(chunk)
-                chunk, chunk_bytes = [], 0
+        piece: list[_Chunk] = []
+        piece_bytes = 0
+        for chunk in chunks:
+            size = self._segment_bytes + piece_bytes
+            if size + len(chunk[0]) > rotate_bytes and size > self._header_bytes:
+                self._write_chunks(piece)
+                piece, piece_bytes = [], 0
                 self._rotate()
-            chunk.append(frame)
-            chunk_bytes += len(frame)
-        self._write_chunk(chunk)
+            piece.append(chunk)
+            piece_bytes += len(chunk[0])
+        self._write_chunks(piece)
 
-    def _write_chunk(self, chunk: list[bytes]) -> None:
-        if not chunk:
+    def _write_chunks(self, chunks: list[_Chunk]) -> None:
+        if not chunks:
             return
-        data = b"".join(chunk)
+        data = b"".join([frames for frames, _ in chunks])
+        count = sum(count for _, count in chunks)
         try:
             self._write_all(self._fd, data)
         except OSError as error:
             self._count_error(error)
-            self._stats.frames_lost_io += len(chunk)
+            self._stats.frames_lost_io += count
             self._dirty = True
             return
         self._segment_bytes += len(data)
-        self._stats.frames_written += len(chunk)
+        self._stats.frames_written += count
         self._dirty = True
 
     def _write_all(self, fd: int, data: bytes) -> None:
