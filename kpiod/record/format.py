@@ -294,7 +294,8 @@ def _to_msgpack(obj: Any) -> Any:
 
 class FrameEncoder:
     """Encodes framed records with one reused ``msgpack.Packer``. Not thread-safe: each
-    thread that encodes (the loop; the writer thread for dropout records) owns one."""
+    thread that encodes owns one (the recording writer's thread; ``encode_frame`` is one for
+    tests and tools)."""
 
     def __init__(self) -> None:
         self._pack = msgpack.Packer(
