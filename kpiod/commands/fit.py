@@ -22,6 +22,7 @@ import json
 import sys
 
 from kpiod import DT_S
+from kpiod.control.design import DiagonalGains, design_link
 
 HYDRO = ("|u|u", "|v|v", "|w|w", "|r|r", "uv", "ur", "vr")
 DESIGN_H = (1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 13)
@@ -45,17 +46,27 @@ def add_arguments(p) -> None:
                    help="ridge weight per snapshot pair (1e-6: docs/fitting.md, the low-speed response)")
     p.add_argument("--width-scale", type=float, default=1.0)
     p.add_argument("--no-design", action="store_true", help="skip the gain design")
+    p.add_argument("--k-velocity", type=float, default=DiagonalGains.k_velocity,
+                   help="observer gain κ on the measured velocities, (0, 1] (docs/control.md item 11: "
+                        "lower is more tolerant of an error in the assumed delay)")
+    p.add_argument("--k-pose", type=float, default=DiagonalGains.k_pose,
+                   help="observer gain κ on the measured pose, (0, 1]")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
 def run(args) -> int:
-    from kpiod.control.design import design_link
     from kpiod.model.fit import fit_dmdc, fit_model
     from kpiod.model.modelfile import save_model
     from kpiod.model.validation import open_loop_rmse
     from kpiod.sim import teleop
     from kpiod.sim.fossen_linear import FossenLinear
 
+    for name in ("k_velocity", "k_pose"):
+        if not 0.0 < getattr(args, name) <= 1.0:
+            print(f"kpiod fit: --{name.replace('_', '-')} must be in (0, 1], got {getattr(args, name)}",
+                  file=sys.stderr)
+            return 2
+    diagonal = DiagonalGains(k_pose=args.k_pose, k_velocity=args.k_velocity)
     if args.generate:
         print(f"generating 20 × 4,400 teleop samples (seed {args.seed}) …", file=sys.stderr)
         data = teleop.generate(teleop.TeleopConfig(seed=args.seed))
@@ -94,7 +105,7 @@ def run(args) -> int:
         for name, h, key, structure, propagated in plan:
             print(f"designing {key} …", file=sys.stderr)
             gains, meta = design_link(model, name, h, relift=True, structure=structure,
-                                      propagated=propagated)
+                                      diagonal=diagonal, propagated=propagated)
             arrays[key + "/K"] = gains["K"]
             arrays[key + "/K_full"] = gains["K_full"]
             designs[key] = meta
