@@ -72,3 +72,22 @@ def test_a_shipped_controller_with_latency_compensation_allocates_no_numpy_memor
     per_step, net = numpy_bytes_per_step(ctl, 2000)  # a fresh DVL velocity of age 3 every 5 ticks
     assert ctl.latency.age_used == 3
     assert per_step == 0.0 and net <= 0
+
+
+def test_the_daemon_core_rolls_the_sitl_a50s_stamped_velocities_forward_by_3_ticks():
+    """Over the nominal capture (the SITL's A50 stamps a 0.1 s latency), as the daemon runs it."""
+    from pathlib import Path
+
+    from kpiod.record.reader import open_segments
+    from kpiod.record.replay import RecordedTicks, build_core
+
+    readers = open_segments(Path(__file__).parent / "data" / "nominal.kprec")
+    core = build_core(readers[0].header)
+    ages = set()
+    for recorded in RecordedTicks(readers):
+        core.step(recorded.tick, recorded.now_ns, recorded.rx)
+        ages.add(core.estimator.velocity_age)
+    for reader in readers:
+        reader.close()
+    assert ages == {0, 3}  # 0 until the first report
+    assert core.controller.latency.age_used == 3
