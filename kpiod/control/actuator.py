@@ -77,6 +77,11 @@ class RcActuator:
         self._axis_terms = [[(w, self._factors[i][_COLUMN[a]]) for i, w in self._force_terms[a]]
                             for a in range(4)]
         """Per axis, (allocation weight, stick factor) of each thruster the axis force sees."""
+        t1_t4, t5_t8 = [0, 1, 2, 3], [4, 5, 6, 7]
+        if [[i for i, _ in row] for row in self._force_terms] != [t1_t4, t1_t4, t5_t8, t1_t4]:
+            raise ValueError("the forward model needs X, Y, N from T1–T4 only and Z from T5–T8 only")
+        self._xyn_weights = [tuple(w for _, w in self._force_terms[a]) for a in (SURGE, SWAY, YAW)]
+        self._z_weights = tuple(w for _, w in self._force_terms[HEAVE])
         self._yfl_factors = [(f[2], f[4], f[5]) for f in self._factors[:4]]
         """(yaw, forward, lateral) factors of the horizontal thrusters T1–T4."""
         self._rpt_factors = [(f[0], f[1], f[3]) for f in self._factors[4:]]
@@ -106,9 +111,6 @@ class RcActuator:
                             for c, row in ((_ROLL, self._alloc_k), (_PITCH, self._alloc_m))}
         """Per hold column: the moment arms of T5–T8, then per thruster 1 if its factor is +1
         (it sees output o + p), 0 if −1 (o − p)."""
-        self._sticks = np.zeros(4)
-        self._trial = np.zeros(4)
-        self._force = np.zeros(4)
         self._motor = [0.0] * 8
 
     # --- forward model ---------------------------------------------------------------------
@@ -147,87 +149,122 @@ class RcActuator:
         """
         fwd, lat, thr, yaw = (float(sticks[0]), float(sticks[1]), float(sticks[2]),
                               float(sticks[3]))
-        thrust = self._thruster_force
-        manual = self.mode == "manual"
-        yfl_max = 1.0
-        for fy, ff, fl in self._yfl_factors:
-            g = abs(yaw * fy + fwd * ff + lat * fl)
-            yfl_max = g if g > yfl_max else yfl_max
-        yaw_mix = yaw if manual else 0.0
-        motor = self._motor
-        for i, (fy, ff, fl) in enumerate(self._yfl_factors):
-            motor[i] = thrust((yaw_mix * fy + fwd * ff + lat * fl) / yfl_max)
-        roll, pitch = (0.0, 0.0) if manual else self._hold_outputs(motor, thr)
-        rpt = [roll * fr + pitch * fp + thr * ft for fr, fp, ft in self._rpt_factors]
-        rpt_max = 1.0
-        for v in rpt:
-            g = abs(v)
-            rpt_max = g if g > rpt_max else rpt_max
-        for i in range(4):
-            motor[4 + i] = thrust(rpt[i] / rpt_max)
-        for k in range(3 if not manual else 4):
-            force = 0.0
-            for i, weight in self._force_terms[k]:
-                force += weight * motor[i]
-            out[k] = force
-        if not manual:
-            out[YAW] = self.yaw_torque_max * self.yaw_demand(yaw) / yfl_max
+        k_h, m_h = self._horizontal_group(fwd, lat, yaw, out)
+        out[HEAVE] = self._vertical_group(thr, k_h, m_h)
         return out
+
+    def _horizontal_group(self, fwd: float, lat: float, yaw: float, out: np.ndarray) -> tuple[float, float]:
+        """T1–T4 for the sticks: their forces into `thruster_forces`, X, Y (N) and N (N·m) into
+        `out`; returns their roll and pitch moments K, M (N·m), which the attitude hold cancels.
+        Each sum runs over T1–T4 in order from +0, as the full sums over the eight thrusters."""
+        thrust, motor = self._thruster_force, self._motor
+        (y1, f1, l1), (y2, f2, l2), (y3, f3, l3), (y4, f4, l4) = self._yfl_factors
+        g1 = yaw * y1 + fwd * f1 + lat * l1
+        g2 = yaw * y2 + fwd * f2 + lat * l2
+        g3 = yaw * y3 + fwd * f3 + lat * l3
+        g4 = yaw * y4 + fwd * f4 + lat * l4
+        yfl_max = 1.0
+        for g in (abs(g1), abs(g2), abs(g3), abs(g4)):
+            yfl_max = g if g > yfl_max else yfl_max
+        if self.mode == "manual":
+            t1, t2 = thrust(g1 / yfl_max), thrust(g2 / yfl_max)
+            t3, t4 = thrust(g3 / yfl_max), thrust(g4 / yfl_max)
+        else:  # the yaw stick is a rate demand, not in the mix
+            t1 = thrust((0.0 * y1 + fwd * f1 + lat * l1) / yfl_max)
+            t2 = thrust((0.0 * y2 + fwd * f2 + lat * l2) / yfl_max)
+            t3 = thrust((0.0 * y3 + fwd * f3 + lat * l3) / yfl_max)
+            t4 = thrust((0.0 * y4 + fwd * f4 + lat * l4) / yfl_max)
+        motor[0], motor[1], motor[2], motor[3] = t1, t2, t3, t4
+        (x1, x2, x3, x4), (w1, w2, w3, w4), (n1, n2, n3, n4) = self._xyn_weights
+        out[0] = 0.0 + x1 * t1 + x2 * t2 + x3 * t3 + x4 * t4
+        out[1] = 0.0 + w1 * t1 + w2 * t2 + w3 * t3 + w4 * t4
+        if self.mode == "manual":
+            out[YAW] = 0.0 + n1 * t1 + n2 * t2 + n3 * t3 + n4 * t4
+            return 0.0, 0.0
+        out[YAW] = self.yaw_torque_max * self.yaw_demand(yaw) / yfl_max
+        k1, k2, k3, k4 = self._alloc_k[:4]
+        m1, m2, m3, m4 = self._alloc_m[:4]
+        return (0.0 + k1 * t1 + k2 * t2 + k3 * t3 + k4 * t4,
+                0.0 + m1 * t1 + m2 * t2 + m3 * t3 + m4 * t4)
+
+    def _vertical_group(self, thr: float, k_h: float, m_h: float) -> float:
+        """T5–T8 for heave stick `thr` while (STABILIZE) the attitude hold cancels the horizontal
+        group's moments K = k_h, M = m_h (N·m): their forces into `thruster_forces`; returns Z (N)."""
+        thrust, motor = self._thruster_force, self._motor
+        roll, pitch = (0.0, 0.0) if self.mode == "manual" else self._hold_outputs(k_h, m_h, thr)
+        (r5, p5, h5), (r6, p6, h6), (r7, p7, h7), (r8, p8, h8) = self._rpt_factors
+        v5 = roll * r5 + pitch * p5 + thr * h5
+        v6 = roll * r6 + pitch * p6 + thr * h6
+        v7 = roll * r7 + pitch * p7 + thr * h7
+        v8 = roll * r8 + pitch * p8 + thr * h8
+        rpt_max = 1.0
+        for g in (abs(v5), abs(v6), abs(v7), abs(v8)):
+            rpt_max = g if g > rpt_max else rpt_max
+        t5, t6 = thrust(v5 / rpt_max), thrust(v6 / rpt_max)
+        t7, t8 = thrust(v7 / rpt_max), thrust(v8 / rpt_max)
+        motor[4], motor[5], motor[6], motor[7] = t5, t6, t7, t8
+        z5, z6, z7, z8 = self._z_weights
+        return 0.0 + z5 * t5 + z6 * t6 + z7 * t7 + z8 * t8
 
     @property
     def thruster_forces(self) -> list[float]:
-        """The eight thruster forces (N) of the last `force_from_sticks` call."""
+        """The eight thruster forces (N) of the last forward-model evaluation (`force_from_sticks`,
+        or `apply`'s last heave trial)."""
         return self._motor
 
-    def _hold_outputs(self, horizontal_forces: list[float], thr: float) -> tuple[float, float]:
+    def _hold_outputs(self, k_h: float, m_h: float, thr: float) -> tuple[float, float]:
         """Roll and pitch outputs of the vertical group that cancel the horizontal group's roll
-        and pitch moments (N·m), each found by regula falsi on its own pattern (roll +,−,+,−; pitch
-        −,−,+,+) around the throttle output: ArduSub's attitude loop at steady state."""
-        k_h = m_h = 0.0
-        for i in range(4):
-            k_h += self._alloc_k[i] * horizontal_forces[i]
-            m_h += self._alloc_m[i] * horizontal_forces[i]
+        and pitch moments k_h, m_h (N·m) around the throttle output: ArduSub's attitude loop at
+        steady state. Both columns' solves start from the same two forces, at outputs o ∓ 1."""
         o = -thr  # vertical motors' throttle factor is −1
-        thrust, moment = self._thruster_force, self._hold_moment
-        ends: tuple[float, float] | None = None
-        outputs = []
-        for target, terms in ((-k_h, self._hold_terms[_ROLL]), (-m_h, self._hold_terms[_PITCH])):
-            if abs(target) < 1e-9:  # nothing to hold: stay in the middle of the deadband
-                outputs.append(0.0)
-                continue
+        roll_target, pitch_target = -k_h, -m_h
+        if abs(roll_target) < 1e-9 and abs(pitch_target) < 1e-9:
+            return 0.0, 0.0
+        ends = (self._thruster_force(o - 1.0), self._thruster_force(o + 1.0))
+        return (self._hold_output(o, roll_target, self._hold_terms[_ROLL], ends),
+                self._hold_output(o, pitch_target, self._hold_terms[_PITCH], ends))
 
-            # the moment is increasing and piecewise linear in p: Illinois regula falsi
-            if ends is None:  # both columns start at p = ±1: outputs o ∓ 1 and o ± 1
-                ends = (thrust(o - 1.0), thrust(o + 1.0))
-            a, b = -1.0, 1.0
-            fa = moment(ends[1], ends[0], terms, target)
-            fb = moment(ends[0], ends[1], terms, target)
-            if fa >= 0.0 or fb <= 0.0:  # beyond what the verticals can hold: saturate
-                outputs.append(a if fa >= 0.0 else b)
-                continue
-            c = 0.0
-            for _ in range(8):
-                c = b - fb * (b - a) / (fb - fa)
-                fc = moment(thrust(o - c), thrust(o + c), terms, target)
-                if abs(fc) < 1e-3:
-                    break
-                if fc * fb < 0.0:
-                    a, fa = b, fb
-                else:
-                    fa *= 0.5
-                b, fb = c, fc
-            outputs.append(c)
-        return outputs[0], outputs[1]
+    def _hold_output(self, o: float, target: float, terms: tuple, ends: tuple[float, float]) -> float:
+        """One hold column's output p (roll +,−,+,−; pitch −,−,+,+): the root of the verticals'
+        moment minus `target` (N·m), increasing and piecewise linear in p, by Illinois regula
+        falsi on [−1, 1]; ±1 beyond what the verticals can hold. `ends`: the T200 forces at
+        outputs o − 1 and o + 1.
 
-    @staticmethod
-    def _hold_moment(minus: float, plus: float, terms: tuple, target: float) -> float:
-        """The verticals' moment (N·m) for hold output p around throttle output o, minus the
-        moment to cancel, from the two thruster forces (N) a vertical can see: `minus` at output
-        o − p (factor −1), `plus` at o + p (factor +1); summed in thruster order, from +0, as
-        the full sum."""
+        The moment is the verticals' sum in thruster order from +0, from the two forces a
+        vertical can see: `minus` at output o − p (factor −1), `plus` at o + p (factor +1). The
+        two T200 lookups per step are `_thruster_force` written out (this loop is the forward
+        model's hot path)."""
+        if abs(target) < 1e-9:  # nothing to hold: stay in the middle of the deadband
+            return 0.0
         a5, a6, a7, a8, i5, i6, i7, i8 = terms
-        force = (minus, plus)
-        return 0.0 + a5 * force[i5] + a6 * force[i6] + a7 * force[i7] + a8 * force[i8] - target
+        t, step = self._thrust, self._thrust_step
+        a, b = -1.0, 1.0
+        force = (ends[1], ends[0])  # p = −1: o − p = o + 1, o + p = o − 1
+        fa = 0.0 + a5 * force[i5] + a6 * force[i6] + a7 * force[i7] + a8 * force[i8] - target
+        force = ends
+        fb = 0.0 + a5 * force[i5] + a6 * force[i6] + a7 * force[i7] + a8 * force[i8] - target
+        if fa >= 0.0 or fb <= 0.0:  # beyond what the verticals can hold: saturate
+            return a if fa >= 0.0 else b
+        c = 0.0
+        for _ in range(8):
+            c = b - fb * (b - a) / (fb - fa)
+            v = o - c
+            x = 100.0 * (1.0 + (-1.0 if v < -1.0 else 1.0 if v > 1.0 else v))
+            i = int(x)
+            minus = t[i] + step[i] * (x - i)
+            v = o + c
+            x = 100.0 * (1.0 + (-1.0 if v < -1.0 else 1.0 if v > 1.0 else v))
+            i = int(x)
+            force = (minus, t[i] + step[i] * (x - i))
+            fc = 0.0 + a5 * force[i5] + a6 * force[i6] + a7 * force[i7] + a8 * force[i8] - target
+            if abs(fc) < 1e-3:
+                break
+            if fc * fb < 0.0:
+                a, fa = b, fb
+            else:
+                fa *= 0.5
+            b, fb = c, fc
+        return c
 
     # --- inverse ---------------------------------------------------------------------------
     @staticmethod
@@ -277,59 +314,63 @@ class RcActuator:
         # through the T200 curve, then the sticks that ArduSub's linear mixer maps closest to those
         # outputs (its factor columns are orthogonal with norm 2: s = Fᵀ·o / 4).
         x, y, z, n = (float(u_req[0]), float(u_req[1]), float(u_req[2]), float(u_req[3]))
-        n_thrust = n if self.mode == "manual" else 0.0
-        fwd = lat = yaw = 0.0
-        f = self._factors
-        for i in range(4):
-            p = self._h_pinv[i]
-            o = self.output_for_thrust(p[0] * x + p[1] * y + p[2] * n_thrust)
-            yaw += f[i][2] * o / 4.0
-            fwd += f[i][4] * o / 4.0
-            lat += f[i][5] * o / 4.0
-        if self.mode == "stabilize":
+        manual = self.mode == "manual"
+        n_thrust = n if manual else 0.0
+        inverse = self.output_for_thrust
+        p1, p2, p3, p4 = self._h_pinv
+        o1 = inverse(p1[0] * x + p1[1] * y + p1[2] * n_thrust)
+        o2 = inverse(p2[0] * x + p2[1] * y + p2[2] * n_thrust)
+        o3 = inverse(p3[0] * x + p3[1] * y + p3[2] * n_thrust)
+        o4 = inverse(p4[0] * x + p4[1] * y + p4[2] * n_thrust)
+        (y1, f1, l1), (y2, f2, l2), (y3, f3, l3), (y4, f4, l4) = self._yfl_factors
+        fwd = 0.0 + f1 * o1 / 4.0 + f2 * o2 / 4.0 + f3 * o3 / 4.0 + f4 * o4 / 4.0
+        lat = 0.0 + l1 * o1 / 4.0 + l2 * o2 / 4.0 + l3 * o3 / 4.0 + l4 * o4 / 4.0
+        if manual:
+            yaw = 0.0 + y1 * o1 / 4.0 + y2 * o2 / 4.0 + y3 * o3 / 4.0 + y4 * o4 / 4.0
+        else:
             yaw = self.stick_for(YAW, n)
-        for a, s in ((SURGE, fwd), (SWAY, lat), (HEAVE, self.stick_for(HEAVE, z)), (YAW, yaw)):
-            sticks_out[a] = min(max(s, -1.0), 1.0)
-            saturated[a] = abs(s) >= 1.0
-        fwd, lat, yaw = float(sticks_out[0]), float(sticks_out[1]), float(sticks_out[3])
-        f = self._factors
+        heave = self.stick_for(HEAVE, z)
+        sat_fwd, sat_lat = abs(fwd) >= 1.0, abs(lat) >= 1.0
+        sat_heave, sat_yaw = abs(heave) >= 1.0, abs(yaw) >= 1.0
+        fwd, lat = min(max(fwd, -1.0), 1.0), min(max(lat, -1.0), 1.0)
+        heave, yaw = min(max(heave, -1.0), 1.0), min(max(yaw, -1.0), 1.0)
         g = 1.0
-        for i in range(4):
-            m = abs(yaw * f[i][2] + fwd * f[i][4] + lat * f[i][5])
+        for m in (abs(yaw * y1 + fwd * f1 + lat * l1), abs(yaw * y2 + fwd * f2 + lat * l2),
+                  abs(yaw * y3 + fwd * f3 + lat * l3), abs(yaw * y4 + fwd * f4 + lat * l4)):
             g = m if m > g else g
         if g > 1.0:
-            for a in (SURGE, SWAY, YAW):
-                sticks_out[a] /= g
-                saturated[a] = saturated[a] or sticks_out[a] != 0.0
-        self.force_from_sticks(sticks_out, u_applied)
-        if self.mode == "stabilize" and not saturated[HEAVE]:
-            self._correct_heave(z, sticks_out, u_applied, saturated)
+            fwd, lat, yaw = fwd / g, lat / g, yaw / g
+            sat_fwd, sat_lat, sat_yaw = sat_fwd or fwd != 0.0, sat_lat or lat != 0.0, sat_yaw or yaw != 0.0
+        k_h, m_h = self._horizontal_group(fwd, lat, yaw, u_applied)
+        z_applied = self._vertical_group(heave, k_h, m_h)
+        if not manual and not sat_heave:
+            heave, z_applied, sat_heave = self._correct_heave(z, heave, z_applied, k_h, m_h)
+        u_applied[HEAVE] = z_applied
+        sticks_out[0], sticks_out[1], sticks_out[2], sticks_out[3] = fwd, lat, heave, yaw
+        saturated[0], saturated[1], saturated[2], saturated[3] = sat_fwd, sat_lat, sat_heave, sat_yaw
         return sticks_out
 
-    def _correct_heave(self, z: float, sticks, u_applied, saturated) -> None:
-        """Secant steps on the heave stick so that the full forward model (attitude hold
-        included) gives the requested Z; keeps the best stick found and its force. Only where
+    def _correct_heave(self, z: float, s0: float, z0: float, k_h: float,
+                       m_h: float) -> tuple[float, float, bool]:
+        """Secant steps on the heave stick s0 (applied heave force z0, N) so that the full forward
+        model (attitude hold included, the horizontal group's moments k_h, m_h unchanged) gives
+        the requested Z; returns the best stick found, its Z and its saturation flag. Only where
         the attitude hold's coupling is significant (≥ HOLD_COUPLING_MIN_N): at hover, re-aiming
         small requests limit-cycles across the T200 deadband."""
-        s0, z0 = float(sticks[HEAVE]), float(u_applied[HEAVE])
+        best = (s0, z0, False)
         best_err = abs(z0 - z)
         if best_err < 0.05 or abs(z0 - self._single_axis_force(HEAVE, s0)) < HOLD_COUPLING_MIN_N:
-            return
-        trial, force = self._trial, self._force
-        trial[:] = sticks
+            return best
         s1 = min(max(s0 + (0.02 if z < z0 else -0.02), -1.0), 1.0)  # heave +stick = up (Z < 0)
         for _ in range(2):
-            trial[HEAVE] = s1
-            self.force_from_sticks(trial, force)
-            z1 = float(force[HEAVE])
+            z1 = self._vertical_group(s1, k_h, m_h)
             if abs(z1 - z) < best_err:
                 best_err = abs(z1 - z)
-                sticks[HEAVE] = s1
-                saturated[HEAVE] = abs(s1) >= 1.0
-                u_applied[:] = force
+                best = (s1, z1, abs(s1) >= 1.0)
             if z1 == z0 or best_err < 0.05:
                 break
             s0, z0, s1 = s1, z1, min(max(s1 + (z - z1) * (s1 - s0) / (z1 - z0), -1.0), 1.0)
+        return best
 
 
 def pwm_from_stick(s: float) -> int:
