@@ -306,8 +306,8 @@ class RcActuator:
         """Map a force request to sticks, project onto what ArduSub can do, report the result.
 
         Writes the sticks (surge, sway, heave, yaw) into `sticks_out`, the force the vehicle gets
-        into `u_applied` and per-axis saturation flags into `saturated` (bool): an axis is
-        saturated when its stick hit ±1 or the horizontal group had to be scaled down.
+        into `u_applied` (both float64, 4) and per-axis saturation flags into `saturated` (bool, 4):
+        an axis is saturated when its stick hit ±1 or the horizontal group had to be scaled down.
         """
         # Heave: the four verticals share one output, so the single-axis inverse is exact.
         # Horizontal: thruster forces by the minimum-norm allocation of (X, Y, N), each inverted
@@ -354,7 +354,8 @@ class RcActuator:
                        m_h: float) -> tuple[float, float, bool]:
         """Secant steps on the heave stick s0 (applied heave force z0, N) so that the full forward
         model (attitude hold included, the horizontal group's moments k_h, m_h unchanged) gives
-        the requested Z; returns the best stick found, its Z and its saturation flag. Only where
+        the requested Z; returns the best stick found, its Z and its saturation flag (s0 is not
+        saturated: `apply` re-aims only a free heave stick). Only where
         the attitude hold's coupling is significant (≥ HOLD_COUPLING_MIN_N): at hover, re-aiming
         small requests limit-cycles across the T200 deadband."""
         best = (s0, z0, False)
