@@ -392,3 +392,11 @@ def test_the_heave_re_aim_is_exercised_and_still_equal():
             fast.apply(np.array([x, 0.5 * x, z, 0.0]), s, u, sat)
             re_aimed += abs(fast.stick_for(HEAVE, z) - s[HEAVE]) > 1e-12
     assert re_aimed > 20
+
+
+@pytest.mark.parametrize("axis", range(4))
+def test_a_non_finite_request_is_a_clear_error(axis):
+    request = np.zeros(4)
+    request[axis] = math.nan
+    with pytest.raises(ValueError, match="must be finite"):
+        RcActuator().apply(request, np.zeros(4), np.zeros(4), np.zeros(4, dtype=bool))

@@ -89,6 +89,28 @@ def test_a_start_on_the_floor_is_an_abort_not_a_crash():
     assert result.failsafe == "floor" and not result.success and result.metrics is None
 
 
+def test_a_non_finite_command_ends_the_run_as_nonfinite_not_a_crash(monkeypatch):
+    import kpiod.sim.closed_loop as closed_loop
+
+    real_build = closed_loop.build
+
+    def build_broken(scenario, vehicle, model_file):
+        controller = real_build(scenario, vehicle, model_file)
+        step = controller.step
+
+        def nan_step(*args):
+            command = step(*args)
+            command[1] = float("nan")
+            return command
+
+        controller.step = nan_step
+        return controller
+
+    monkeypatch.setattr(closed_loop, "build", build_broken)
+    result = run_task(short(delay=0.0), 0)
+    assert result.failsafe == "nonfinite" and not result.success
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("index", [0, 1, 2, 3])
 def test_shipped_kpio_solves_the_paper_table2_tasks(index):

@@ -314,6 +314,8 @@ class RcActuator:
         # through the T200 curve, then the sticks that ArduSub's linear mixer maps closest to those
         # outputs (its factor columns are orthogonal with norm 2: s = Fᵀ·o / 4).
         x, y, z, n = (float(u_req[0]), float(u_req[1]), float(u_req[2]), float(u_req[3]))
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(n)):
+            raise ValueError(f"actuator request must be finite, got {[x, y, z, n]}")
         manual = self.mode == "manual"
         n_thrust = n if manual else 0.0
         inverse = self.output_for_thrust

@@ -258,7 +258,12 @@ def run_task(scenario: Scenario, index: int, model_file=None,
             if reset_at is not None:
                 u_req = controller.step(y, measurement.mask, ref, engaged,
                                         measurement.estimator.velocity_age)
-                actuator.apply(u_req, sticks, applied, saturated)
+                if np.all(np.isfinite(u_req)):
+                    actuator.apply(u_req, sticks, applied, saturated)
+                else:  # `_check` ends the run as `nonfinite`; the vehicle gets neutral sticks
+                    sticks[:] = 0.0
+                    applied[:] = 0.0
+                    saturated[:] = False
                 controller.commit(applied, saturated)
             else:
                 u_req = sticks  # neutral until the first complete measurement
