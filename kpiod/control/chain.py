@@ -22,6 +22,12 @@ Two innovation forms (`innovation`):
   e_{i−1}[k]: each link is an undelayed observer (the h = 0 check), at the price of h batched
   model steps per tick.
 
+Optional low-pass of the velocity innovation (`velocity_innovation_filter` β, docs/control.md
+item 11): on the ticks a DVL velocity is fresh, link 1's u, v, w innovation components ε are
+replaced by f ← β f + (1 − β) ε (with `filter_every_link`, links 2 … n filter theirs too, every
+tick). β = 0 is the plain chain. Its error dynamics, with f as a state, are
+`stability.filtered_loop`.
+
 Optional re-lifting: after each step ψᵛ ← ψᵛ(ν) (the stability check is then made on the
 re-lifted, reduced model, `control/extended.py`).
 
@@ -36,6 +42,7 @@ import numpy as np
 from kpiod.control.angles import wrap_array
 from kpiod.control.batch import LinearBatch, LinearRollout, ReliftedBatch, ReliftedRollout
 from kpiod.control.ring import RingBuffer
+from kpiod.control.stability import FILTERED
 
 Q = 8
 INNOVATIONS = ("delayed", "propagated")
@@ -50,12 +57,18 @@ class ChainPredictor:
     """
 
     def __init__(self, model, gain: np.ndarray, tau_ticks: int, n: int, *,
-                 integral: bool = True, relift: bool = False, innovation: str = "delayed"):
+                 integral: bool = True, relift: bool = False, innovation: str = "delayed",
+                 velocity_innovation_filter: float = 0.0, filter_every_link: bool = False):
         if tau_ticks < 0 or n < 1 or (tau_ticks % n) != 0:
             raise ValueError(f"the chain needs τ/n whole: τ = {tau_ticks} ticks, n = {n}")
         if innovation not in INNOVATIONS:
             raise ValueError(f"innovation must be one of {INNOVATIONS}, got {innovation!r}")
+        if not 0.0 <= velocity_innovation_filter < 1.0:
+            raise ValueError(f"velocity_innovation_filter β must be in [0, 1), "
+                             f"got {velocity_innovation_filter}")
         self.innovation = innovation
+        self.velocity_innovation_filter = float(velocity_innovation_filter)
+        self.filter_every_link = filter_every_link
         self.model = model
         self.tau = tau_ticks
         self.n = n
@@ -113,6 +126,10 @@ class ChainPredictor:
         self._innov3 = self._innov[:, :, np.newaxis]
         self._innov_yaw = self._innov[:, 3]
         self._innov_xy = self._innov[:, 0:2].view(np.complex128)[:, 0]
+        # the velocity innovation filter's state f (u, v, w of every link; rows used: link 1, or all)
+        self._velocity_filter = np.zeros((n, FILTERED.stop - FILTERED.start))
+        self._filter_first = (self._innov[0:1, FILTERED], self._velocity_filter[0:1])
+        self._filter_rest = (self._innov[1:, FILTERED], self._velocity_filter[1:])
         self._refs = self._y_and_links[:-1]
         self._rot_conj = np.zeros(n, dtype=np.complex128)
         self._corr = corr = np.zeros((n, len(rows)))
@@ -133,6 +150,7 @@ class ChainPredictor:
         self.history.fill(self.y_links)
         self.commands.fill(0.0 if u0 is None else u0)
         self._y[:] = y
+        self._velocity_filter.fill(0.0)
 
     def observe(self, y, valid) -> None:
         """The tick's measurement y (8,) and which components are fresh and valid (bool, 8)."""
@@ -151,6 +169,11 @@ class ChainPredictor:
             np.subtract(self.y_links, self._ref_y, out=innov)
         wrap_array(self._innov_yaw, out=self._innov_yaw)
         np.multiply(self._innov0, self._mask, out=self._innov0)
+        if self.velocity_innovation_filter:
+            if self._mask[4]:  # a fresh DVL velocity
+                self._filter_innovation(*self._filter_first)
+            if self.filter_every_link:
+                self._filter_innovation(*self._filter_rest)
         links = self.links
         rot = links.heading()  # horizontal pairs as x + iy: rotating by ψ is a product
         np.conjugate(rot, out=self._rot_conj)
@@ -181,6 +204,13 @@ class ChainPredictor:
         d = self.d if self.integral else None
         ref.run(None if d is None else d[4:8])
         ref.pose(None if d is None else d[0:4], self._ref_y)
+
+    def _filter_innovation(self, innov: np.ndarray, f: np.ndarray) -> None:
+        """f ← β f + (1 − β) ε = ε + β (f − ε), then ε ← f (in place)."""
+        np.subtract(f, innov, out=f)
+        np.multiply(f, self.velocity_innovation_filter, out=f)
+        np.add(f, innov, out=f)
+        np.copyto(innov, f)
 
     # --- helpers ------------------------------------------------------------------------------
     def _refresh_outputs(self) -> None:

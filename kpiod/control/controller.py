@@ -14,8 +14,10 @@ Per tick (docs/architecture.md):
 While disengaged the predictors keep running (fed the applied command, e.g. neutral or the
 pilot's) and `step` requests neutral; engaging is bumpless (the cascade continues from the
 applied command). Gains of the chains are designed offline (`control/design.py`), stored in the
-model file, and re-checked here: a link that fails the companion-matrix check, or is slower than
-`max_link_time_constant_s`, refuses the build with the radius in the error.
+model file with the chain's velocity innovation filter β (design meta "velocity_innovation_filter",
+0 when absent), and re-checked here with the filter's state (`stability.filtered_loop`): a link
+that fails the companion-matrix check, or is slower than `max_link_time_constant_s`, refuses the
+build with the radius in the error.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from kpiod.control.exact import ExactPredictor
 from kpiod.control.extended import extended_model
 from kpiod.control.latency import LatencyCompensation
 from kpiod.control.measured import MeasuredState
-from kpiod.control.stability import LinkCheck, check_link
+from kpiod.control.stability import LinkCheck, check_link, filtered_loop
 
 CONTROLLERS = ("kpio", "kpo", "pid", "kpio-exact")
 
@@ -184,19 +186,23 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
     if K_design.shape != (ext.size, 8):
         raise ControllerBuildError(f"{key}: stored gain has shape {K_design.shape}, the model "
                                    f"needs ({ext.size}, 8)")
+    beta = float(meta.get("velocity_innovation_filter", 0.0)) if name != "kpio-exact" else 0.0
     try:
-        check = check_link(ext.A, K_design @ ext.C, check_h, dt, max_link_time_constant_s,
-                           f"{name} (n = {n}, h = {h}, {innovation} innovation)")
+        A, KC = filtered_loop(ext.A, K_design, ext.C, beta)
+        check = check_link(A, KC, check_h, dt, max_link_time_constant_s,
+                           f"{name} (n = {n}, h = {h}, {innovation} innovation, velocity innovation "
+                           f"filter β = {beta})")
+        if name == "kpio-exact":
+            predictor = ExactPredictor(model, K_full, tau, integral=True, relift=relift)
+        else:
+            predictor = ChainPredictor(model, K_full, tau, n, integral=integral, relift=relift,
+                                       innovation="propagated" if propagated else "delayed",
+                                       velocity_innovation_filter=beta)
     except ValueError as err:
         raise ControllerBuildError(str(err)) from err
-    if name == "kpio-exact":
-        predictor = ExactPredictor(model, K_full, tau, integral=True, relift=relift)
-    else:
-        predictor = ChainPredictor(model, K_full, tau, n, integral=integral, relift=relift,
-                                   innovation="propagated" if propagated else "delayed")
     notes.append(f"{name}: n = {n}, h = {h} ticks, {innovation} innovation, link radius "
                  f"{check.radius:.4f}, slowest time constant {check.time_constant_s:.2f} s, "
-                 f"relift = {relift}")
+                 f"relift = {relift}, velocity innovation filter β = {beta}")
     latency = LatencyCompensation(model, tau) if compensate_latency else None
     return Controller(name, predictor, cascade, tau, n, checks=[check], notes=notes, latency=latency)
 

@@ -14,6 +14,41 @@ from dataclasses import dataclass
 
 import numpy as np
 
+FILTERED = slice(4, 7)
+"""The innovation components a chain's velocity innovation filter acts on: u, v, w (the DVL's)."""
+
+
+def filtered_loop(A: np.ndarray, K: np.ndarray, C: np.ndarray, beta: float) -> tuple[np.ndarray, np.ndarray]:
+    """The link's loop with the velocity innovation filter as a state: (A_x, KC_x) for the check.
+
+    The link's innovation ε[k] = C e[k−h] (eq. 24; h = 0 and C = C_h for a propagated link) has
+    its u, v, w components (selector S, 3 × 8, P = SᵀS) replaced by the filter's output
+    f[k+1] = β f[k] + (1 − β) S ε[k], so ε̃[k] = (I − βP) ε[k] + β Sᵀ f[k] and, with x = [e, f],
+
+        e[k+1] = A e[k] − βKSᵀ f[k] − K(I − βP) C e[k−h]
+        f[k+1] = β f[k] + (1 − β) S C e[k−h]
+        x[k+1] = A_x x[k] − KC_x x[k−h],   A_x = [[A, −βKSᵀ], [0, βI]],
+                                           KC_x = [[K(I − βP)C, 0], [−(1 − β)SC, 0]]
+
+    — eq. 24's form again, so `check_link` applies unchanged. Like the plain check it takes a
+    correction every tick (the chain filters link 1 on the ticks a DVL velocity is fresh).
+    β = 0 returns (A, KC) of the plain link exactly."""
+    if beta == 0.0:
+        return A, K @ C
+    if not 0.0 < beta < 1.0:
+        raise ValueError(f"velocity innovation filter β must be in [0, 1), got {beta}")
+    n, m = A.shape[0], K.shape[1]
+    S = np.eye(m)[FILTERED]
+    nf = S.shape[0]
+    A_x = np.zeros((n + nf, n + nf))
+    A_x[:n, :n] = A
+    A_x[:n, n:] = -beta * K @ S.T
+    A_x[n:, n:] = beta * np.eye(nf)
+    KC_x = np.zeros_like(A_x)
+    KC_x[:n, :n] = K @ (np.eye(m) - beta * S.T @ S) @ C
+    KC_x[n:, :n] = -(1.0 - beta) * S @ C
+    return A_x, KC_x
+
 
 class UnstableLinkError(ValueError):
     """A predictor link fails the companion-matrix check (its radius is in the message)."""
