@@ -51,6 +51,9 @@ def add_arguments(p) -> None:
                         "lower is more tolerant of an error in the assumed delay)")
     p.add_argument("--k-pose", type=float, default=DiagonalGains.k_pose,
                    help="observer gain κ on the measured pose, (0, 1]")
+    p.add_argument("--velocity-innovation-filter", type=float, default=0.0, metavar="BETA",
+                   help="low-pass β in [0, 1) on link 1's DVL velocity innovation of the kpio/kpo chains, "
+                        "stored with their designs (0: off; kpiod/control/chain.py)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
@@ -66,6 +69,10 @@ def run(args) -> int:
             print(f"kpiod fit: --{name.replace('_', '-')} must be in (0, 1], got {getattr(args, name)}",
                   file=sys.stderr)
             return 2
+    if not 0.0 <= args.velocity_innovation_filter < 1.0:
+        print("kpiod fit: --velocity-innovation-filter must be in [0, 1), "
+              f"got {args.velocity_innovation_filter}", file=sys.stderr)
+        return 2
     diagonal = DiagonalGains(k_pose=args.k_pose, k_velocity=args.k_velocity)
     if args.generate:
         print(f"generating 20 × 4,400 teleop samples (seed {args.seed}) …", file=sys.stderr)
@@ -104,8 +111,10 @@ def run(args) -> int:
         plan += [(name, h, f"{name}/h{h}", "dare", False) for name in ("kpo", "kpio") for h in DESIGN_H]
         for name, h, key, structure, propagated in plan:
             print(f"designing {key} …", file=sys.stderr)
+            beta = 0.0 if name == "kpio-exact" else args.velocity_innovation_filter
             gains, meta = design_link(model, name, h, relift=True, structure=structure,
-                                      diagonal=diagonal, propagated=propagated)
+                                      diagonal=diagonal, propagated=propagated,
+                                      velocity_innovation_filter=beta)
             arrays[key + "/K"] = gains["K"]
             arrays[key + "/K_full"] = gains["K_full"]
             designs[key] = meta

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from kpiod.control.extended import ExtendedModel, embed_gain, extended_model
-from kpiod.control.stability import link_radius, time_constant_s
+from kpiod.control.stability import filtered_loop, link_radius, time_constant_s
 
 
 @dataclass(frozen=True)
@@ -77,18 +77,20 @@ def dare_gain(ext: ExtendedModel, weights: ObserverWeights) -> np.ndarray:
 
 
 def alpha_search(ext: ExtendedModel, K0: np.ndarray, h: int,
-                 alpha_max: tuple[float, float] = (1.0, 1.0)) -> tuple[float, float, float]:
+                 alpha_max: tuple[float, float] = (1.0, 1.0),
+                 velocity_innovation_filter: float = 0.0) -> tuple[float, float, float]:
     """Scale the DARE gain by (α_z on the state rows, α_d on the discrepancy rows) to minimise
     the companion radius of the link: a coarse log grid, then a local refinement, with α capped
     by `alpha_max` (long chains amplify transients link to link: capping the gain trades link
-    speed for a smaller transient). Returns (α_z, α_d, radius); α_d is 1 without d."""
+    speed for a smaller transient). The radius is that of the loop with the chain's velocity
+    innovation filter β (`stability.filtered_loop`). Returns (α_z, α_d, radius); α_d is 1 without d."""
     n_z = ext.size - (8 if ext.integral else 0)
 
     def radius(az: float, ad: float) -> float:
         K = K0.copy()
         K[:n_z] *= az
         K[n_z:] *= ad
-        return link_radius(ext.A, K @ ext.C, h)
+        return link_radius(*filtered_loop(ext.A, K, ext.C, velocity_innovation_filter), h)
 
     points = 13 if h <= 13 else 6  # long links: each companion eigensolve is (h+1)·n_e wide
     grid_z = np.geomspace(1e-3, 1.0, points) * alpha_max[0]
@@ -109,17 +111,21 @@ def design_link(model, name: str, h: int, *, relift: bool,
                 weights: ObserverWeights = ObserverWeights(),
                 alpha_max: tuple[float, float] = (1.0, 1.0),
                 structure: str = "dare", diagonal: DiagonalGains = DiagonalGains(),
-                propagated: bool = False) -> tuple[dict, dict]:
+                propagated: bool = False, velocity_innovation_filter: float = 0.0) -> tuple[dict, dict]:
     """Design one link for controller `name` ("kpio", "kpo" or "kpio-exact", the latter h = 0).
 
     structure "dare": K₀ from the dual DARE with `weights`; "diagonal": K₀ = `diagonal`'s matrix.
     For h = 0 K₀ is used as is; for h > 0 it is scaled by the α search. propagated: the link of
     a propagated-innovation chain with references rolled h steps (its C sees d through G_h,
-    `extended_model`), checked at h = 0.
+    `extended_model`), checked at h = 0. velocity_innovation_filter: the chain's β (kpio and kpo;
+    `ChainPredictor`), judged with the link (`stability.filtered_loop`) and stored in the meta.
     Returns (arrays, meta): arrays "K" (on the model the predictor runs, for the check) and
     "K_full" (embedded in the predictor's full state); meta with α, radius, time constant.
     """
     integral = name != "kpo"
+    if name == "kpio-exact" and velocity_innovation_filter:
+        raise ValueError("the velocity innovation filter is an option of the kpio/kpo chains, not kpio-exact")
+    beta = velocity_innovation_filter
     ext = extended_model(model, relift=relift, integral=integral,
                          propagated_h=h if propagated else None)
     check_h = 0 if propagated else h  # a propagated link compares at its own time
@@ -131,9 +137,9 @@ def design_link(model, name: str, h: int, *, relift: bool,
         raise ValueError(f"gain structure must be 'dare' or 'diagonal', got {structure!r}")
     n_z = ext.size - (8 if integral else 0)
     if check_h == 0:
-        alpha_z, alpha_d, radius = 1.0, 1.0, link_radius(ext.A, K0 @ ext.C, 0)
+        alpha_z, alpha_d, radius = 1.0, 1.0, link_radius(*filtered_loop(ext.A, K0, ext.C, beta), 0)
     else:
-        alpha_z, alpha_d, radius = alpha_search(ext, K0, check_h, alpha_max)
+        alpha_z, alpha_d, radius = alpha_search(ext, K0, check_h, alpha_max, beta)
     K = K0.copy()
     K[:n_z] *= alpha_z
     K[n_z:] *= alpha_d
@@ -141,4 +147,6 @@ def design_link(model, name: str, h: int, *, relift: bool,
             "time_constant_s": time_constant_s(radius, model.dt_s), "relift": relift,
             "form": ext.form, "structure": structure,
             "weights": asdict(weights) if structure == "dare" else asdict(diagonal)}
+    if name != "kpio-exact":
+        meta["velocity_innovation_filter"] = beta
     return {"K": K, "K_full": embed_gain(K, ext, model.observables.size)}, meta
