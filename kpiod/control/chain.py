@@ -23,10 +23,10 @@ Two innovation forms (`innovation`):
   model steps per tick.
 
 Optional low-pass of the velocity innovation (`velocity_innovation_filter` β, docs/control.md
-item 11): on the ticks a DVL velocity is fresh, link 1's u, v, w innovation components ε are
-replaced by f ← β f + (1 − β) ε (with `filter_every_link`, links 2 … n filter theirs too, every
-tick). β = 0 is the plain chain. Its error dynamics, with f as a state, are
-`stability.filtered_loop`.
+item 11): on the ticks a DVL velocity is fresh (mask of u), link 1's u, v, w innovation
+components ε are replaced by f ← β f + (1 − β) ε. It takes the fast content (the plant's response
+at the wrong phase when the assumed delay is off) out of the velocity correction. β = 0 is the
+plain chain. The link's error dynamics with f as a state: `stability.filtered_loop`.
 
 Optional re-lifting: after each step ψᵛ ← ψᵛ(ν) (the stability check is then made on the
 re-lifted, reduced model, `control/extended.py`).
@@ -58,7 +58,7 @@ class ChainPredictor:
 
     def __init__(self, model, gain: np.ndarray, tau_ticks: int, n: int, *,
                  integral: bool = True, relift: bool = False, innovation: str = "delayed",
-                 velocity_innovation_filter: float = 0.0, filter_every_link: bool = False):
+                 velocity_innovation_filter: float = 0.0):
         if tau_ticks < 0 or n < 1 or (tau_ticks % n) != 0:
             raise ValueError(f"the chain needs τ/n whole: τ = {tau_ticks} ticks, n = {n}")
         if innovation not in INNOVATIONS:
@@ -68,7 +68,6 @@ class ChainPredictor:
                              f"got {velocity_innovation_filter}")
         self.innovation = innovation
         self.velocity_innovation_filter = float(velocity_innovation_filter)
-        self.filter_every_link = filter_every_link
         self.model = model
         self.tau = tau_ticks
         self.n = n
@@ -126,10 +125,8 @@ class ChainPredictor:
         self._innov3 = self._innov[:, :, np.newaxis]
         self._innov_yaw = self._innov[:, 3]
         self._innov_xy = self._innov[:, 0:2].view(np.complex128)[:, 0]
-        # the velocity innovation filter's state f (u, v, w of every link; rows used: link 1, or all)
-        self._velocity_filter = np.zeros((n, FILTERED.stop - FILTERED.start))
-        self._filter_first = (self._innov[0:1, FILTERED], self._velocity_filter[0:1])
-        self._filter_rest = (self._innov[1:, FILTERED], self._velocity_filter[1:])
+        self._innov0_velocity = self._innov[0, FILTERED]
+        self._velocity_filter = np.zeros(FILTERED.stop - FILTERED.start)  # f: link 1's u, v, w
         self._refs = self._y_and_links[:-1]
         self._rot_conj = np.zeros(n, dtype=np.complex128)
         self._corr = corr = np.zeros((n, len(rows)))
@@ -169,11 +166,8 @@ class ChainPredictor:
             np.subtract(self.y_links, self._ref_y, out=innov)
         wrap_array(self._innov_yaw, out=self._innov_yaw)
         np.multiply(self._innov0, self._mask, out=self._innov0)
-        if self.velocity_innovation_filter:
-            if self._mask[4]:  # a fresh DVL velocity
-                self._filter_innovation(*self._filter_first)
-            if self.filter_every_link:
-                self._filter_innovation(*self._filter_rest)
+        if self.velocity_innovation_filter and self._mask[4]:  # a fresh DVL velocity
+            self._filter_velocity_innovation()
         links = self.links
         rot = links.heading()  # horizontal pairs as x + iy: rotating by ψ is a product
         np.conjugate(rot, out=self._rot_conj)
@@ -205,12 +199,13 @@ class ChainPredictor:
         ref.run(None if d is None else d[4:8])
         ref.pose(None if d is None else d[0:4], self._ref_y)
 
-    def _filter_innovation(self, innov: np.ndarray, f: np.ndarray) -> None:
-        """f ← β f + (1 − β) ε = ε + β (f − ε), then ε ← f (in place)."""
-        np.subtract(f, innov, out=f)
+    def _filter_velocity_innovation(self) -> None:
+        """Link 1: f ← β f + (1 − β) ε = ε + β (f − ε), then ε ← f (u, v, w; in place)."""
+        f, eps = self._velocity_filter, self._innov0_velocity
+        np.subtract(f, eps, out=f)
         np.multiply(f, self.velocity_innovation_filter, out=f)
-        np.add(f, innov, out=f)
-        np.copyto(innov, f)
+        np.add(f, eps, out=f)
+        np.copyto(eps, f)
 
     # --- helpers ------------------------------------------------------------------------------
     def _refresh_outputs(self) -> None:

@@ -4,7 +4,8 @@ A link's error obeys e[k+1] = A_e e[k] − K C_e e[k−h] (paper eq. 24). In dis
 stable exactly when the companion matrix of that recursion, acting on [e[k], …, e[k−h]] (size
 (h+1)·n_e), has spectral radius < 1. Schur stability of A_e − K C_e (the h = 0 case) does not
 imply it. A radius just below 1 is stable and useless, so the check also reports the slowest
-time constant −Δt/ln ρ and refuses links slower than a margin.
+time constant −Δt/ln ρ and refuses links slower than a margin. A chain with the velocity
+innovation filter is checked on the loop with the filter's state (`filtered_loop`).
 """
 
 from __future__ import annotations
