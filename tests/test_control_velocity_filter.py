@@ -8,6 +8,7 @@ import copy
 import math
 import tracemalloc
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -245,3 +246,17 @@ def test_fit_refuses_a_filter_outside_0_1_before_fitting(value, capsys):
 
 def test_fit_default_filter_is_off():
     assert parse("--generate", "-o", "unused.npz").velocity_innovation_filter == 0.0
+
+
+@pytest.mark.slow
+def test_fit_stores_beta_in_the_chain_designs_and_the_built_kpio_runs_it(tmp_path):
+    out = tmp_path / "model.npz"
+    data = str(Path(__file__).parent / "data" / "teleop.kprec")
+    assert fit.run(parse(data, "--split-s", "20", "--holdout", "1", "-o", str(out),
+                         "--velocity-innovation-filter", "0.6")) == 0
+    model_file = load_model(out)
+    designs = model_file.extra_meta["designs"]
+    chains = [meta for key, meta in designs.items() if key != "kpio-exact/h0"]
+    assert {meta["velocity_innovation_filter"] for meta in chains} == {0.6}
+    assert "velocity_innovation_filter" not in designs["kpio-exact/h0"]
+    assert build(model_file).predictor.velocity_innovation_filter == 0.6
