@@ -53,7 +53,8 @@ def add_arguments(p) -> None:
                    help="observer gain κ on the measured pose, (0, 1]")
     p.add_argument("--velocity-innovation-filter", type=float, default=0.0, metavar="BETA",
                    help="low-pass β in [0, 1) on link 1's DVL velocity innovation of the kpio/kpo chains, "
-                        "stored with their designs (0: off; kpiod/control/chain.py)")
+                        "stored with their designs (0: off; kpiod/control/chain.py). With --k-velocity 0.7, "
+                        "β 0.6 tolerates a 10 %% error in the assumed delay better")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
