@@ -32,6 +32,14 @@ def model_file():
     return load_model(PACKAGED_MODEL, DT_S)
 
 
+def without_filter(model_file):
+    """A copy of the model file whose designs carry no β at all (files made before the option)."""
+    out = replace(model_file, extra_meta=copy.deepcopy(model_file.extra_meta))
+    for meta in out.extra_meta["designs"].values():
+        meta.pop("velocity_innovation_filter", None)
+    return out
+
+
 def with_filter(model_file, beta: float):
     """A copy of the model file whose chain designs carry β in their meta."""
     out = replace(model_file, extra_meta=copy.deepcopy(model_file.extra_meta))
@@ -71,9 +79,8 @@ def build(model_file, **kw):
 # --- off is today's chain; on is the filter ------------------------------------------------------
 
 def test_beta_zero_in_the_meta_gives_bit_identical_predictions_to_a_meta_without_it(model_file):
-    assert "velocity_innovation_filter" not in model_file.extra_meta["designs"][KEY]
     for innovation in ("propagated", "delayed"):
-        plain = predictions(build(model_file, innovation=innovation, n=10))
+        plain = predictions(build(without_filter(model_file), innovation=innovation, n=10))
         off = predictions(build(with_filter(model_file, 0.0), innovation=innovation, n=10))
         assert np.array_equal(plain, off)
 
@@ -82,7 +89,7 @@ def test_build_controller_runs_the_chain_with_the_stored_beta_and_says_so(model_
     controller = build(with_filter(model_file, 0.8))
     assert controller.predictor.velocity_innovation_filter == 0.8
     assert any("filter β = 0.8" in note for note in controller.notes)
-    assert not np.array_equal(predictions(controller), predictions(build(model_file)))
+    assert not np.array_equal(predictions(controller), predictions(build(with_filter(model_file, 0.0))))
 
 
 def test_kpio_exact_ignores_the_chains_filter(model_file):
@@ -207,12 +214,13 @@ def test_the_filter_can_destabilise_a_link_the_plain_check_accepts():
     assert check_link(*filtered_loop(A, K, C, 0.5), 0, DT_S, 10.0, "mild filter").radius < 1.0
 
 
-@pytest.mark.parametrize(("beta", "refusal"), [(0.99, "too slow"), (0.999, "unstable")])
+@pytest.mark.parametrize(("beta", "refusal"), [(0.985, "too slow"), (0.995, "unstable")])
 def test_build_controller_refuses_a_filter_the_plain_check_of_the_shipped_link_accepts(model_file, beta,
                                                                                       refusal):
-    """The shipped kpio link (plain radius 0.9945): the filter's lag turns an oscillatory pair slow
-    (β 0.99: radius 0.9984, 25 s) and then unstable (β ≥ 0.995: 1.0008 and up)."""
-    assert build(model_file).checks[0].radius < 0.995
+    """The shipped kpio link (plain radius 0.9931; β 0.6 and 0.9 leave it there): the filter's lag
+    turns an oscillatory pair slow (β 0.985: radius 0.9976, 17 s) and then unstable (β ≥ 0.99:
+    1.0001 and up)."""
+    assert build(with_filter(model_file, 0.0)).checks[0].radius < 0.995
     with pytest.raises(ControllerBuildError, match=refusal):
         build(with_filter(model_file, beta))
 
@@ -244,8 +252,8 @@ def test_fit_refuses_a_filter_outside_0_1_before_fitting(value, capsys):
     assert "--velocity-innovation-filter" in capsys.readouterr().err
 
 
-def test_fit_default_filter_is_off():
-    assert parse("--generate", "-o", "unused.npz").velocity_innovation_filter == 0.0
+def test_fit_designs_the_shipped_filter_by_default():
+    assert parse("--generate", "-o", "unused.npz").velocity_innovation_filter == 0.6
 
 
 @pytest.mark.slow

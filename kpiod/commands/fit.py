@@ -22,7 +22,7 @@ import json
 import sys
 
 from kpiod import DT_S
-from kpiod.control.design import DiagonalGains, design_link
+from kpiod.control.design import SHIPPED_VELOCITY_INNOVATION_FILTER, DiagonalGains, design_link
 
 HYDRO = ("|u|u", "|v|v", "|w|w", "|r|r", "uv", "ur", "vr")
 DESIGN_H = (1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 13)
@@ -47,14 +47,13 @@ def add_arguments(p) -> None:
     p.add_argument("--width-scale", type=float, default=1.0)
     p.add_argument("--no-design", action="store_true", help="skip the gain design")
     p.add_argument("--k-velocity", type=float, default=DiagonalGains.k_velocity,
-                   help="observer gain κ on the measured velocities, (0, 1] (docs/control.md item 11: "
-                        "lower is more tolerant of an error in the assumed delay)")
+                   help="observer gain κ on the measured velocities, (0, 1] (docs/control.md items 11–12)")
     p.add_argument("--k-pose", type=float, default=DiagonalGains.k_pose,
                    help="observer gain κ on the measured pose, (0, 1]")
-    p.add_argument("--velocity-innovation-filter", type=float, default=0.0, metavar="BETA",
+    p.add_argument("--velocity-innovation-filter", type=float, default=SHIPPED_VELOCITY_INNOVATION_FILTER,
+                   metavar="BETA",
                    help="low-pass β in [0, 1) on link 1's DVL velocity innovation of the kpio/kpo chains, "
-                        "stored with their designs (0: off; kpiod/control/chain.py). With --k-velocity 0.7, "
-                        "β 0.6 tolerates a 10 %% error in the assumed delay better")
+                        "stored with their designs (0: off; kpiod/control/chain.py; docs/control.md item 12)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 

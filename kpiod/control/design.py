@@ -40,18 +40,24 @@ class ObserverWeights:
         return np.diag(q), np.diag(r)
 
 
+SHIPPED_VELOCITY_INNOVATION_FILTER = 0.6
+"""β of the kpio/kpo chains' low-pass on link 1's DVL velocity innovation that `kpiod fit`
+designs by default (`control/chain.py`; docs/control.md item 12)."""
+
+
 @dataclass(frozen=True)
 class DiagonalGains:
     """A structured observer gain: κ on each measured component's own row, ℓ on its discrepancy.
 
     In closed loop on the simulated Heavy (docs/control.md) this beat the DARE gains, whose
     cross-couplings through the lifted model amplify the heave and yaw model errors. κ on the
-    velocities is 0.9 (docs/control.md item 8): the DVL corrects the model's small-force
-    velocity error faster (kpio on the 52 tests: 73 % → 90 % success on the true state).
+    velocities is 0.7, paired with the chains' velocity-innovation filter β 0.6
+    (`SHIPPED_VELOCITY_INNOVATION_FILTER`; docs/control.md items 8, 11, 12): 52/52 with the delay
+    known, and a 10 % error in the assumed delay no longer drives a 20 N rms oscillation.
     """
 
     k_pose: float = 0.7
-    k_velocity: float = 0.9
+    k_velocity: float = 0.7
     l_pose: float = 0.01
     l_velocity: float = 0.01
 
