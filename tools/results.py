@@ -25,7 +25,7 @@ import math
 import multiprocessing
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +34,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from kpiod import DT_S  # noqa: E402
-from kpiod.config import PACKAGED_MODEL  # noqa: E402
+from kpiod.config import PACKAGED_MODEL, Config, cascade_gains  # noqa: E402
 from kpiod.model.modelfile import load_model  # noqa: E402
 from kpiod.sim.closed_loop import run_task, task_report  # noqa: E402
 from kpiod.sim.scenario import load_scenario  # noqa: E402
@@ -411,6 +411,28 @@ metrics to make them agree:
 """
 
 
+def controllers_run(model_file) -> list[str]:
+    """What each predictor of the tables is, as built for scenarios/paper_52.toml (its notes)."""
+    from kpiod.sim.closed_loop import build
+    from kpiod.sim.vehicle import SimVehicle
+
+    scenario = load_scenario(REPO / "scenarios" / "paper_52.toml")
+    lines = ["## The controllers as run", "",
+             "Built by `kpiod.sim.closed_loop.build` from the model file above (the daemon builds the "
+             "same objects). Every model-based controller also rolls each fresh DVL velocity forward "
+             "by its age (docs/control.md item 9). The options that make `kpio` work are these "
+             "(docs/control.md items 5, 11, 12):", ""]
+    for kind in ("kpio", "kpo", "kpio-exact"):
+        controller = build(scenario.with_controller(kind), SimVehicle(with_sensors=False), model_file)
+        key = "kpio-exact/h0" if kind == "kpio-exact" else f"{kind}/propagated/h{controller.predictor.h}"
+        design = model_file.extra_meta["designs"][key]
+        lines += [f"- `{kind}`: " + "; ".join(controller.notes)
+                  + f"; observer gain {design['structure']} {design['weights']}"]
+    gains = asdict(cascade_gains(Config()))
+    lines += [f"- cascade (every controller, tuned without delay): {gains}", ""]
+    return lines
+
+
 def page(model_path, model_file, results, wall_s, figs, sweep_lines) -> str:
     sim_s = sum(r["sim_s"] for _, r, _, _ in results)
     task_wall = sum(w for _, _, w, _ in results)
@@ -421,6 +443,7 @@ def page(model_path, model_file, results, wall_s, figs, sweep_lines) -> str:
              f"Simulated {sim_s / 3600:.1f} h in {wall_s / 60:.1f} min of wall time; sim speed "
              f"{sim_s / task_wall:.1f}× real time per process (closed loop incl. plant, "
              "estimator, controller and actuator; the oracle runs a second plant).", ""]
+    lines += controllers_run(model_file)
     lines += table1(model_file) + table2(results) + table52(results) + agreement(results)
     lines += sweep_lines
     lines += ["## Figures", ""]
