@@ -225,6 +225,18 @@ def test_build_controller_refuses_a_filter_the_plain_check_of_the_shipped_link_a
         build(with_filter(model_file, beta))
 
 
+def test_the_unfiltered_links_are_checked_too(model_file):
+    """Links 2…n run the plain loop: velocity gains 3.5× the stored ones make it unstable
+    (radius 1.30) while link 1's filtered loop (β 0.6) stays at 0.993 — the build is refused."""
+    bold = with_filter(model_file, 0.6)
+    bold = replace(bold, extra_arrays=dict(bold.extra_arrays))
+    K = bold.extra_arrays[KEY + "/K"].copy()
+    K[:, 4:7] *= 3.5
+    bold.extra_arrays[KEY + "/K"] = K
+    with pytest.raises(ControllerBuildError, match=r"innovation\): link companion radius 1\.3"):
+        build(bold)
+
+
 # --- design and fit ------------------------------------------------------------------------------
 
 def test_design_link_judges_and_stores_beta(model_file):

@@ -23,7 +23,7 @@ Two innovation forms (`innovation`):
   model steps per tick.
 
 Optional low-pass of the velocity innovation (`velocity_innovation_filter` β, docs/control.md
-item 11): on the ticks a DVL velocity is fresh (mask of u), link 1's u, v, w innovation
+item 12): on the ticks a DVL velocity is fresh (mask of u), link 1's u, v, w innovation
 components ε are replaced by f ← β f + (1 − β) ε. It takes the fast content (the plant's response
 at the wrong phase when the assumed delay is off) out of the velocity correction. β = 0 is the
 plain chain. The link's error dynamics with f as a state: `stability.filtered_loop`.

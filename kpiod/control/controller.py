@@ -15,9 +15,9 @@ While disengaged the predictors keep running (fed the applied command, e.g. neut
 pilot's) and `step` requests neutral; engaging is bumpless (the cascade continues from the
 applied command). Gains of the chains are designed offline (`control/design.py`), stored in the
 model file with the chain's velocity innovation filter β (design meta "velocity_innovation_filter",
-0 when absent), and re-checked here with the filter's state (`stability.filtered_loop`): a link
-that fails the companion-matrix check, or is slower than `max_link_time_constant_s`, refuses the
-build with the radius in the error.
+0 when absent), and re-checked here — the plain link, and link 1 with the filter's state
+(`stability.filtered_loop`): a link that fails the companion-matrix check, or is slower than
+`max_link_time_constant_s`, refuses the build with the radius in the error.
 """
 
 from __future__ import annotations
@@ -187,11 +187,16 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
         raise ControllerBuildError(f"{key}: stored gain has shape {K_design.shape}, the model "
                                    f"needs ({ext.size}, 8)")
     beta = float(meta.get("velocity_innovation_filter", 0.0)) if name != "kpio-exact" else 0.0
+    what = f"{name} (n = {n}, h = {h}, {innovation} innovation"
     try:
-        A, KC = filtered_loop(ext.A, K_design, ext.C, beta)
-        check = check_link(A, KC, check_h, dt, max_link_time_constant_s,
-                           f"{name} (n = {n}, h = {h}, {innovation} innovation, velocity innovation "
-                           f"filter β = {beta})")
+        # links 2…n run the plain loop; with β > 0 link 1 runs the filtered one: check both
+        checks = [check_link(ext.A, K_design @ ext.C, check_h, dt, max_link_time_constant_s,
+                             what + ")")]
+        if beta:
+            checks.append(check_link(*filtered_loop(ext.A, K_design, ext.C, beta), check_h, dt,
+                                     max_link_time_constant_s,
+                                     what + f", link 1 with velocity innovation filter β = {beta})"))
+        check = max(checks, key=lambda c: c.radius)
         if name == "kpio-exact":
             predictor = ExactPredictor(model, K_full, tau, integral=True, relift=relift)
         else:
@@ -204,5 +209,5 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
                  f"{check.radius:.4f}, slowest time constant {check.time_constant_s:.2f} s, "
                  f"relift = {relift}, velocity innovation filter β = {beta}")
     latency = LatencyCompensation(model, tau) if compensate_latency else None
-    return Controller(name, predictor, cascade, tau, n, checks=[check], notes=notes, latency=latency)
+    return Controller(name, predictor, cascade, tau, n, checks=checks, notes=notes, latency=latency)
 
