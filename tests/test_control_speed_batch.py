@@ -8,28 +8,19 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from test_control_support import random_model
 
 from kpiod.control.batch import LinearBatch, ReliftedBatch
 from kpiod.control.chain import ChainPredictor
 from kpiod.control.exact import ExactPredictor
 from kpiod.control.ring import RingBuffer
-from kpiod.model.koopman import KoopmanModel
-from kpiod.model.observables import HYDRO_TERMS, Observables
-
-
-def model(hydro=tuple(HYDRO_TERMS)) -> KoopmanModel:
-    rng = np.random.default_rng(7)
-    obs = Observables(rng.normal(0, 0.1, 4), rng.uniform(0.2, 0.6, 4), rng.standard_normal((6, 4)),
-                      1.3, hydro)
-    nv = obs.size
-    A_v = 0.9 * np.eye(nv) + 0.01 * rng.standard_normal((nv, nv))
-    return KoopmanModel(0.04, obs, A_v, 0.01 * rng.standard_normal((nv, 4)), 0.01 * rng.standard_normal(nv))
+from kpiod.model.observables import HYDRO_TERMS
 
 
 @pytest.mark.parametrize("relift", [True, False])
 @pytest.mark.parametrize("hydro", [tuple(HYDRO_TERMS), ()])
 def test_a_batched_step_with_discrepancy_and_correction_equals_the_model_step(relift, hydro):
-    m, rows = model(hydro), 3
+    m, rows = random_model(hydro=hydro), 3
     rng = np.random.default_rng(3)
     batch = ReliftedBatch(m, rows) if relift else LinearBatch(m, rows)
     eta0, nu0 = np.array([0.5, -1.0, 2.0, 3.0]), np.array([0.2, -0.1, 0.05, 0.1])
@@ -96,7 +87,7 @@ PREDICTORS = {
 
 @pytest.mark.parametrize("name", sorted(PREDICTORS))
 def test_a_predictor_tick_keeps_no_numpy_block(name):
-    predictor = PREDICTORS[name](model())
+    predictor = PREDICTORS[name](random_model())
     y, valid, u = np.full(8, 0.1), np.ones(8, dtype=bool), np.array([3.0, -1.0, 0.5, 0.2])
     predictor.reset(y, u)
     domain = [tracemalloc.DomainFilter(True, np.lib.tracemalloc_domain)]

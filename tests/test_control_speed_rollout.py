@@ -5,24 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_control_support import random_model
 
 from kpiod.control.batch import LinearRollout, ReliftedRollout
-from kpiod.model.koopman import KoopmanModel
-from kpiod.model.observables import HYDRO_TERMS, Observables
-
-
-def model() -> KoopmanModel:
-    rng = np.random.default_rng(7)
-    obs = Observables(rng.normal(0, 0.1, 4), rng.uniform(0.2, 0.6, 4), rng.standard_normal((6, 4)),
-                      1.3, tuple(HYDRO_TERMS))
-    nv = obs.size
-    A_v = 0.9 * np.eye(nv) + 0.01 * rng.standard_normal((nv, nv))
-    return KoopmanModel(0.04, obs, A_v, 0.01 * rng.standard_normal((nv, 4)), 0.01 * rng.standard_normal(nv))
 
 
 @pytest.mark.parametrize("relift", [True, False])
 def test_a_rollout_of_several_rows_equals_repeated_model_steps(relift):
-    m, steps, rows = model(), 7, 3
+    m, steps, rows = random_model(), 7, 3
     rng = np.random.default_rng(1)
     eta0 = rng.normal(0, 1, (rows, 4))
     eta0[:, 3] += 3.0  # headings near ±π, unwrapped

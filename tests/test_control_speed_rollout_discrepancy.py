@@ -7,22 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_control_support import random_model
 
 from kpiod.control.batch import LinearRollout, ReliftedRollout
-from kpiod.model.koopman import KoopmanModel
-from kpiod.model.observables import Observables
 
 # a model whose |·| terms are not first: the rollout re-orders them internally
 HYDRO = ("uv", "|u|u", "vr", "|r|r", "ur", "|v|v")
-
-
-def model() -> KoopmanModel:
-    rng = np.random.default_rng(11)
-    obs = Observables(rng.normal(0, 0.1, 4), rng.uniform(0.2, 0.6, 4), rng.standard_normal((5, 4)),
-                      1.2, HYDRO)
-    nv = obs.size
-    A_v = 0.9 * np.eye(nv) + 0.02 * rng.standard_normal((nv, nv))
-    return KoopmanModel(0.04, obs, A_v, 0.01 * rng.standard_normal((nv, 4)), 0.01 * rng.standard_normal(nv))
 
 
 def reference(m, eta0, psi0, U, d, relift: str | None) -> np.ndarray:
@@ -45,7 +35,7 @@ def reference(m, eta0, psi0, U, d, relift: str | None) -> np.ndarray:
 @pytest.mark.parametrize("steps", [0, 6])
 @pytest.mark.parametrize("form", ["relift state", "relift model", "linear"])
 def test_a_rollout_with_discrepancy_equals_repeated_model_steps(rows, steps, form):
-    m = model()
+    m = random_model(seed=11, n_rbf=5, width=1.2, hydro=HYDRO, coupling=0.02)
     rng = np.random.default_rng(rows + 10 * steps)
     eta0 = rng.normal(0, 1, (rows, 4))
     eta0[:, 3] += 3.0  # headings near ±π, unwrapped
