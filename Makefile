@@ -9,7 +9,7 @@ PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3; do \
             command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null \
             && { echo $$p; break; }; done)
 
-.PHONY: venv lock test lint browser demo bench results model expected fuzz clean
+.PHONY: venv lock test lint browser demo bench results robustness model expected fuzz clean
 
 # The dev venv is installed from the lock (exact versions, hashes checked; docs/install.md), then
 # kpiod itself as editable, built by the locked setuptools. pyproject.toml keeps the ranges.
@@ -76,6 +76,13 @@ model: $(STAMP)
 
 results: $(STAMP)
 	$(PY) tools/results.py
+
+# The robustness matrix (docs/robustness.md and its figures): kpio, kpio-exact, kpo and the oracle
+# over the assumed and true delay, currents from four directions, mass, battery, a delay step and
+# jitter. SIZE=reduced runs a subset (the page says which and the full run's estimated time).
+SIZE ?= full
+robustness: $(STAMP)
+	$(PY) tools/robustness.py --size $(SIZE) --jobs 2
 
 # Rewrite the regression captures' expected outputs (tests/data/*.expected.msgpack) after a change
 # of the core's output made on purpose; the captures themselves stay (docs/recording.md).

@@ -246,9 +246,10 @@ class ControllerConfig:
     """Which controller, with which model and delay."""
 
     kind: Literal["kpio", "kpo", "pid", "kpio-exact"] = _key(
-        "kpio-exact", "kpio-exact: PI observer + exact rollout (the default: best measured, "
-        "docs/decisions/0017-default-controller.md); kpio: the paper's PI observer-predictor "
-        "chain; kpo: without the integral state; pid: the cascade on the measurement.")
+        "kpio", "kpio: the paper's PI observer-predictor chain (the default: most robust over "
+        "the robustness matrix, docs/decisions/0232-default-by-robustness.md); kpio-exact: PI "
+        "observer + exact rollout; kpo: without the integral state; pid: the cascade on the "
+        "measurement.")
     innovation: Literal["propagated"] = _key(
         "propagated", "Retired: the kpio/kpo chains run the propagated innovation only (eq. 20's "
         "delayed form diverged in closed loop and was removed, docs/decisions/"
@@ -272,8 +273,9 @@ class ControllerConfig:
                            "kpiod/data/default_model.npz.")
     allow_sim_model: bool = _key(False, "Accept a model fitted on simulated data "
                                  "(metadata training_source = 'sim'); keep false on a vehicle.")
-    max_link_time_constant_s: float = _key(10.0, "Refuse a predictor link slower than this.",
-                                           "s", 0.1, 1000)
+    max_link_time_constant_s: float = _key(30.0, "Refuse a predictor link slower than this "
+                                           "(the kpio chain's discrepancy: 27.9 s, docs/decisions/"
+                                           "0231-chain-peak-gain-bound.md).", "s", 0.1, 1000)
     cascade: CascadeConfig = _key(CascadeConfig(), "Cascade gains.")
 
 

@@ -38,7 +38,7 @@ def variant(tmp_path, old: str, new: str) -> Path:
 def test_the_shipped_sitl_configuration_is_valid(tmp_path, capsys):
     assert check(SITL, "--state-dir", str(tmp_path)) == 0
     out = capsys.readouterr().out
-    assert out.count("\n") == 1 and "valid" in out and "controller kpio-exact" in out
+    assert out.count("\n") == 1 and "valid" in out and "controller kpio," in out
     assert f"ctl {tmp_path / 'ctl.sock'}" in out  # where the daemon will put it
 
 

@@ -212,21 +212,34 @@ def test_the_filter_can_destabilise_a_link_the_plain_check_accepts():
     assert check_link(*filtered_loop(A, K, C, 0.5), DT_S, 10.0, "mild filter").radius < 1.0
 
 
+def with_design(model_file, diagonal: DiagonalGains):
+    """A copy of the model file whose kpio h = 5 link is `diagonal`'s, each link its own d."""
+    gains, meta = design_link(model_file.model, "kpio", 5, relift=True, structure="diagonal",
+                              diagonal=diagonal)
+    out = replace(model_file, extra_arrays=dict(model_file.extra_arrays),
+                  extra_meta=copy.deepcopy(model_file.extra_meta))
+    out.extra_arrays[KEY + "/K"], out.extra_arrays[KEY + "/K_full"] = gains["K"], gains["K_full"]
+    out.extra_meta["designs"][KEY] = meta
+    return out
+
+
 @pytest.mark.parametrize(("beta", "refusal"), [(0.985, "too slow"), (0.995, "unstable")])
-def test_build_controller_refuses_a_filter_the_plain_check_of_the_shipped_link_accepts(model_file, beta,
-                                                                                      refusal):
-    """The shipped kpio link (plain radius 0.9931; β 0.6 and 0.9 leave it there): the filter's lag
-    turns an oscillatory pair slow (β 0.985: radius 0.9976, 17 s) and then unstable (β ≥ 0.99:
-    1.0001 and up)."""
-    assert build(with_filter(model_file, 0.0)).checks[0].radius < 0.995
+def test_build_controller_refuses_a_filter_the_plain_check_of_the_link_accepts(model_file, beta,
+                                                                              refusal):
+    """A kpio link with the discrepancy gains ℓ 0.01 shipped before the peak-gain bound (plain
+    radius 0.9931; β 0.6 and 0.9 leave it there): the filter's lag turns an oscillatory pair slow
+    (β 0.985: radius 0.9976, 17 s against a 10 s limit) and then unstable (β ≥ 0.99: 1.0001 and
+    up)."""
+    link = with_design(model_file, DiagonalGains(l_pose=0.01, l_velocity=0.01))
+    assert build(with_filter(link, 0.0)).checks[0].radius < 0.995
     with pytest.raises(ControllerBuildError, match=refusal):
-        build(with_filter(model_file, beta))
+        build(with_filter(link, beta), max_link_time_constant_s=10.0)
 
 
 def test_the_unfiltered_links_are_checked_too(model_file):
-    """Links 2…n run the plain loop: velocity gains 3.5× the stored ones make it unstable
+    """Links 2…n run the plain loop: on the ℓ 0.01 link, velocity gains 3.5× make it unstable
     (radius 1.30) while link 1's filtered loop (β 0.6) stays at 0.993 — the build is refused."""
-    bold = with_filter(model_file, 0.6)
+    bold = with_filter(with_design(model_file, DiagonalGains(l_pose=0.01, l_velocity=0.01)), 0.6)
     bold = replace(bold, extra_arrays=dict(bold.extra_arrays))
     K = bold.extra_arrays[KEY + "/K"].copy()
     K[:, 4:7] *= 3.5

@@ -19,8 +19,13 @@ Gains — the controllers' gain design: designed on the model the predictor runs
 reduced) and stored in the model file with their radius and time constant
 (`kpiod/control/design.py`): the diagonal structured gain (it beat the DARE gain in closed loop,
 docs/decisions/0005-diagonal-observer-gain.md) for kpio-exact's observer (h = 0) and for the
-kpio and kpo chains at every link length h in PROPAGATED_H. The daemon only re-checks them.
-Same data and seed → same file bytes.
+kpio and kpo chains at every link length h in PROPAGATED_H; the kpio chain with one discrepancy
+for all its links and its discrepancy gains ℓ the largest within the chain's peak-gain bound
+(`design.chain_discrepancy_gains`; `--chain-discrepancy-gains` sets them; docs/decisions/0230,
+0231). The daemon only re-checks them. Same data and seed → same file bytes.
+
+`kpiod fit --redesign MODEL -o OUT` designs the gains again for the model of an existing model
+file, keeping its model (and its metadata) bit for bit.
 """
 
 from __future__ import annotations
@@ -35,7 +40,12 @@ from pathlib import Path
 import numpy as np
 
 from kpiod import DT_S
-from kpiod.control.design import SHIPPED_VELOCITY_INNOVATION_FILTER, DiagonalGains, design_link
+from kpiod.control.design import (
+    SHIPPED_VELOCITY_INNOVATION_FILTER,
+    DiagonalGains,
+    chain_discrepancy_gains,
+    design_link,
+)
 
 HYDRO = ("|u|u", "|v|v", "|w|w", "|r|r", "uv", "ur", "vr")
 PROPAGATED_H = (1, 2, 3, 4, 5)
@@ -68,6 +78,13 @@ def add_arguments(p) -> None:
                    help="low-pass β in [0, 1) on link 1's DVL velocity innovation of the kpio/kpo chains, "
                         "stored with their designs (0: off; kpiod/control/chain.py; "
                         "docs/decisions/0013-velocity-innovation-filter.md)")
+    p.add_argument("--chain-discrepancy-gains", type=float, nargs=2, metavar=("L_POSE", "L_VELOCITY"),
+                   default=None,
+                   help="discrepancy gains ℓ of the kpio chain (one discrepancy for all links), in "
+                        "(0, 1); default: the largest within the chain's peak-gain bound "
+                        "(docs/decisions/0231-chain-peak-gain-bound.md)")
+    p.add_argument("--redesign", metavar="MODEL",
+                   help="design the gains again for the model of this model file (kept bit for bit)")
     p.add_argument("--force", action="store_true",
                    help="write the model even when the quality gate refuses it (worse than DMDc "
                         "on the held-out runs)")
@@ -90,8 +107,31 @@ def run(args) -> int:
         print("kpiod fit: --velocity-innovation-filter must be in [0, 1), "
               f"got {args.velocity_innovation_filter}", file=sys.stderr)
         return 2
+    if args.chain_discrepancy_gains is not None and not all(
+            0.0 < g < 1.0 for g in args.chain_discrepancy_gains):
+        print("kpiod fit: --chain-discrepancy-gains must be in (0, 1), "
+              f"got {args.chain_discrepancy_gains}", file=sys.stderr)
+        return 2
     progress = Progress()
     diagonal = DiagonalGains(k_pose=args.k_pose, k_velocity=args.k_velocity)
+    if args.redesign:
+        from kpiod.model.modelfile import ModelFileError, load_model
+
+        try:
+            model = load_model(args.redesign).model
+        except ModelFileError as exc:
+            print(f"kpiod fit: {exc}", file=sys.stderr)
+            return 2
+        try:
+            arrays, designs = design_gains(model, args, diagonal, progress)
+        except ValueError as exc:
+            print(f"kpiod fit: {exc}; set them with --chain-discrepancy-gains", file=sys.stderr)
+            return 2
+        save_model(args.output, model, extra_arrays=arrays, extra_meta={"designs": designs})
+        if args.json:
+            print(json.dumps({"designs": designs}, default=float))
+        print(written_text(args.output))
+        return 0
     if args.generate:
         progress(f"generating 20 × 4,400 teleop samples (seed {args.seed}) …")
         data = teleop.generate(teleop.TeleopConfig(seed=args.seed))
@@ -153,18 +193,11 @@ def run(args) -> int:
     progress(("written anyway (--force): " if worse else "") + gate)
     model.metadata["table1_open_loop_rmse"] = table
     model.metadata["training_source"] = "sim" if args.generate else "data"
-    arrays, designs = {}, {}
-    if not args.no_design:
-        plan = [("kpio-exact", 0, "kpio-exact/h0")]
-        plan += [(name, h, f"{name}/propagated/h{h}") for name in ("kpo", "kpio") for h in PROPAGATED_H]
-        for i, (name, h, key) in enumerate(plan, start=1):
-            progress(f"designing {key} ({i}/{len(plan)}) …")
-            beta = 0.0 if name == "kpio-exact" else args.velocity_innovation_filter
-            gains, meta = design_link(model, name, h, relift=True, structure="diagonal",
-                                      diagonal=diagonal, velocity_innovation_filter=beta)
-            arrays[key + "/K"] = gains["K"]
-            arrays[key + "/K_full"] = gains["K_full"]
-            designs[key] = meta
+    try:
+        arrays, designs = ({}, {}) if args.no_design else design_gains(model, args, diagonal, progress)
+    except ValueError as exc:
+        print(f"kpiod fit: {exc}; set them with --chain-discrepancy-gains", file=sys.stderr)
+        return 2
     save_model(args.output, model, extra_arrays=arrays, extra_meta={"designs": designs})
     written = written_text(args.output)
     if args.json:
@@ -223,6 +256,33 @@ def written_text(path: str) -> str:
     digest = hashlib.sha256(absolute.read_bytes()).hexdigest()
     return (f"wrote {absolute} (sha256 {digest[:16]}…); to fly it set [controller] "
             f'model_file = "{absolute}" in the daemon\'s configuration and restart kpiod')
+
+
+def design_gains(model, args, diagonal: DiagonalGains, progress) -> tuple[dict, dict]:
+    """Every stored design (arrays, meta by key): kpio-exact's observer, the kpo and kpio links."""
+    from dataclasses import replace
+
+    if args.chain_discrepancy_gains is None:
+        progress("bounding the kpio chain's discrepancy gains by its peak gain …")
+        chain = chain_discrepancy_gains(model, diagonal, beta=args.velocity_innovation_filter)
+        progress(f"kpio chain: ℓ_pose {chain.l_pose}, ℓ_velocity {chain.l_velocity}")
+    else:
+        l_pose, l_velocity = args.chain_discrepancy_gains
+        chain = replace(diagonal, l_pose=l_pose, l_velocity=l_velocity)
+    arrays, designs = {}, {}
+    plan = [("kpio-exact", 0, "kpio-exact/h0")]
+    plan += [(name, h, f"{name}/propagated/h{h}") for name in ("kpo", "kpio") for h in PROPAGATED_H]
+    for i, (name, h, key) in enumerate(plan, start=1):
+        progress(f"designing {key} ({i}/{len(plan)}) …")
+        beta = 0.0 if name == "kpio-exact" else args.velocity_innovation_filter
+        gains, meta = design_link(model, name, h, relift=True, structure="diagonal",
+                                  diagonal=chain if name == "kpio" else diagonal,
+                                  velocity_innovation_filter=beta,
+                                  shared_discrepancy=name == "kpio")
+        arrays[key + "/K"] = gains["K"]
+        arrays[key + "/K_full"] = gains["K_full"]
+        designs[key] = meta
+    return arrays, designs
 
 
 PAPER_TABLE1 = {"koopman": (0.0880, 0.0601, 0.0428, 0.3438), "classical": (0.1333, 0.0870, 0.0622, 0.6127)}

@@ -32,6 +32,13 @@ docs/decisions/0013-velocity-innovation-filter.md): on the ticks a DVL velocity 
 u, v, w components ε are replaced by f ← β f + (1 − β) ε; β = 0 is the plain chain; the check
 with f as a state is `stability.filtered_loop`.
 
+Optional one discrepancy for the whole chain (`shared_discrepancy`,
+docs/decisions/0230-chain-shared-discrepancy.md): after each step links 2…n take link 1's d,
+dᵢ ← d₁, so only link 1 is a PI observer and links 2…n correct their own z only (what their gain
+does to their d is overwritten). Each link's error then no longer passes through n integral
+loops, whose resonant peaks multiply link by link (`control/peak_gain.py`); the check is link 1's
+loop and the proportional loop A_z − K_z C_c of the others (`controller.build_controller`).
+
 Optional re-lifting: after each step ψᵛ ← ψᵛ(ν) (checked on the re-lifted, reduced model,
 `control/extended.py`). The links and the references step in the product form of
 `control/batch.py` when re-lifting (what the loop runs), in the plain form of
@@ -56,14 +63,16 @@ class ChainPredictor:
 
     Use per tick: `observe(y, valid)` with the tick's measurement, read `prediction` (ŷ[k+τ],
     computed from data up to k−1), then `advance(u_applied)` with the command actually applied
-    at tick k. gain: K_e (n_e, 8) shared by every link, or one per link (n, n_e, 8). plain: step
+    at tick k. gain: K_e (n_e, 8) shared by every link, or one per link (n, n_e, 8).
+    shared_discrepancy: links 2…n use link 1's d (KPIO with n > 1 only). plain: step
     in the plain forms of `control/lifted.py` even when re-lifting (the reference the fast forms
     are tested against).
     """
 
     def __init__(self, model, gain: np.ndarray, tau_ticks: int, n: int, *,
                  integral: bool = True, relift: bool = False,
-                 velocity_innovation_filter: float = 0.0, plain: bool = False):
+                 velocity_innovation_filter: float = 0.0, shared_discrepancy: bool = False,
+                 plain: bool = False):
         if tau_ticks < 0 or n < 1 or (tau_ticks % n) != 0:
             raise ValueError(f"the chain needs τ/n whole: τ = {tau_ticks} ticks, n = {n}")
         if not 0.0 <= velocity_innovation_filter < 1.0:
@@ -75,6 +84,7 @@ class ChainPredictor:
         self.n = n
         self.h = h = tau_ticks // n
         self.integral = integral
+        self.shared_discrepancy = bool(shared_discrepancy and integral and n > 1)
         self.relift = relift
         self.N = model.N
         self.n_e = self.N + (Q if integral else 0)
@@ -88,6 +98,7 @@ class ChainPredictor:
         self.K = np.ascontiguousarray(gain)
         self.links = links = link_states(model, n, integral=integral, relift=relift, plain=plain)
         self.eta, self.d = links.eta, links.d
+        self._d_first, self._d_rest = (links.d[0], links.d[1:]) if self.shared_discrepancy else (None, None)
         entries = links.correction_index
         self.K_e = np.ascontiguousarray(self.K[:, entries])
         """K_e,i restricted to the entries of w the links' step takes (n, n_c, 8)."""
@@ -151,6 +162,8 @@ class ChainPredictor:
         rot = self.links.heading()  # e^{iψᵢ}
         self._gain(rot)  # K_ei(ψᵢ) εᵢ into the links' correction
         self.links.step()
+        if self._d_rest is not None:  # links 2…n take link 1's discrepancy
+            np.copyto(self._d_rest, self._d_first)
         self.links.outputs(self.y_links)
 
     def _innovation(self) -> None:

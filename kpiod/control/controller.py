@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kpiod.config import ControllerConfig
 from kpiod.control.cascade import Cascade, CascadeGains
 from kpiod.control.chain import ChainPredictor
 from kpiod.control.exact import ExactPredictor
@@ -33,6 +34,9 @@ from kpiod.control.extended import extended_model
 from kpiod.control.latency import LatencyCompensation
 from kpiod.control.measured import MeasuredState
 from kpiod.control.stability import LinkCheck, check_link, filtered_loop
+
+MAX_LINK_TIME_CONSTANT_S = ControllerConfig().max_link_time_constant_s
+"""The configuration's default `controller.max_link_time_constant_s` (s)."""
 
 CONTROLLERS = ("kpio", "kpo", "pid", "kpio-exact")
 
@@ -155,7 +159,7 @@ def choose_n(name: str, tau_ticks: int, designs: dict) -> int:
 
 def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: float, *,
                      n: int | None = None, dt_s: float | None = None,
-                     max_link_time_constant_s: float = 10.0,
+                     max_link_time_constant_s: float = MAX_LINK_TIME_CONSTANT_S,
                      compensate_latency: bool = True,
                      max_delay_s: float | None = None) -> Controller:
     """Build a named controller from a loaded model file (`kpiod.model.modelfile.ModelFile`).
@@ -208,11 +212,19 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
         raise ControllerBuildError(f"{key}: stored gain has shape {K_design.shape}, the model "
                                    f"needs ({ext.size}, 8)")
     beta = float(meta.get("velocity_innovation_filter", 0.0)) if chain else 0.0
+    shared = bool(meta.get("shared_discrepancy", False)) and chain and integral and n > 1
     form = "propagated innovation" if chain else "PI observer at time k"
+    if shared:
+        form += ", one discrepancy"
     what = f"{name} (n = {n}, h = {h}, {form}"
     try:
-        # links 2…n run the plain loop; with β > 0 link 1 runs the filtered one: check both
+        # links 2…n run the plain loop (with one discrepancy: the proportional loop of their
+        # z, d being link 1's); with β > 0 link 1 runs the filtered one: check both
         checks = [check_link(ext.A, K_design @ ext.C, dt, max_link_time_constant_s, what + ")")]
+        if shared:
+            nz = ext.size - 8
+            checks.append(check_link(ext.A[:nz, :nz], K_design[:nz] @ ext.C[:, :nz], dt,
+                                     max_link_time_constant_s, what + ", links 2…n)"))
         if beta:
             checks.append(check_link(*filtered_loop(ext.A, K_design, ext.C, beta), dt,
                                      max_link_time_constant_s,
@@ -220,7 +232,7 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
         check = max(checks, key=lambda c: c.radius)
         if chain:
             predictor = ChainPredictor(model, K_full, tau, n, integral=integral, relift=relift,
-                                       velocity_innovation_filter=beta)
+                                       velocity_innovation_filter=beta, shared_discrepancy=shared)
         else:
             predictor = ExactPredictor(model, K_full, tau, integral=True, relift=relift,
                                        max_tau_ticks=max_tau)
