@@ -9,16 +9,17 @@ from kpiod.config import ConfigError, dump_config, parse_config
 from kpiod.sim.scenario import ScenarioError, parse_scenario
 
 HEAD = "schema_version = 1\n[controller]\n"
+EXACT = HEAD + 'kind = "kpio-exact"\n'  # "auto" runs kpio-exact; the default kind is kpio
 
 
 def error_of(text: str) -> str:
     with pytest.raises(ConfigError) as info:
-        parse_config(HEAD + text)
+        parse_config((HEAD if "kind =" in text else EXACT) + text)
     return str(info.value)
 
 
 def test_auto_is_read_with_its_range_and_dumps_back():
-    config = parse_config(HEAD + 'assumed_delay_s = "auto"\ndelay_min_s = 0.4\ndelay_max_s = 4\n'
+    config = parse_config(EXACT + 'assumed_delay_s = "auto"\ndelay_min_s = 0.4\ndelay_max_s = 4\n'
                           "delay_initial_s = 1.0\n")
     c = config.controller
     assert (c.assumed_delay_s, c.delay_min_s, c.delay_max_s, c.delay_initial_s) == (

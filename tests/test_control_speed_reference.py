@@ -1,7 +1,7 @@
 """The predictors' fast forms compute what their plain forms compute.
 
 Every predictor form (kpio and kpo, n from 1 to 50, re-lifted or not, per-link
-gains, kpio-exact at τ = 50 and τ = 0; on the shipped model with its stored gains and velocity
+gains, one discrepancy for the whole chain, kpio-exact at τ = 50 and τ = 0; on the shipped model with its stored gains and velocity
 innovation filter, and on the bench's paper-sized model) is run over 300 ticks of one scene next
 to `PlainChain` / `PlainExact` below: eq. 20 and the exact rollout written link by link and step
 by step with `KoopmanModel.step` and `Observables.lift`, in the order the docstrings of
@@ -88,12 +88,14 @@ class PlainChain:
         c_i = T(ψ_i) K_i R(ψ_i)ᵀ ε_i                           (horizontal pairs rotated)
         w_i ← step(z_i, u[k − (n−i)h]) + [d_η; d_ν; 0] − c_i, d_i ← d_i − c_d, then ψᵛ ← ψᵛ(ν)
               when re-lifting (only η, ν and d are corrected then)
+        with one discrepancy (KPIO, n > 1): then d_i ← d_1 for i = 2 … n
     """
 
     def __init__(self, model, gain, tau: int, n: int, integral: bool, relift: bool,
-                 beta: float = 0.0):
+                 beta: float = 0.0, shared: bool = False):
         self.model, self.tau, self.n, self.h = model, tau, n, tau // n
         self.integral, self.relift, self.beta = integral, relift, beta
+        self.shared = shared and integral and n > 1
         self.N = model.N
         gain = np.asarray(gain, dtype=float)
         self.K = np.broadcast_to(gain, (n, *gain.shape[-2:])) if gain.ndim == 2 else gain
@@ -159,6 +161,9 @@ class PlainChain:
             else:
                 z -= c[:self.N]
             new.append(np.concatenate([z, w[self.N:] - c[self.N:]]))
+        if self.shared:
+            for w in new[1:]:
+                w[self.N:] = new[0][self.N:]
         self.w = new
 
 
@@ -204,7 +209,7 @@ def plain_twin(fast):
         obs = fast.observer
         return PlainExact(fast.model, obs.K[0], fast.tau, obs.integral, fast.relift)
     return PlainChain(fast.model, fast.K, fast.tau, fast.n, fast.integral, fast.relift,
-                      fast.velocity_innovation_filter)
+                      fast.velocity_innovation_filter, fast.shared_discrepancy)
 
 
 # --- the forms ---------------------------------------------------------------------------------
@@ -239,6 +244,10 @@ CASES = {
                                             integral=False, relift=True),
     "kpio_per_link_gains_paper": lambda: ChainPredictor(paper_sized_model(), per_link_gain(5), 50, 5,
                                                         relift=True),
+    "kpio_n10_one_discrepancy_paper": lambda: ChainPredictor(
+        paper_sized_model(), paper_gain(True), 50, 10, relift=True, shared_discrepancy=True),
+    "kpio_n5_one_discrepancy_no_relift_paper": lambda: ChainPredictor(
+        paper_sized_model(), paper_gain(True), 50, 5, shared_discrepancy=True),
     "kpio_propagated_no_relift_paper": lambda: ChainPredictor(
         paper_sized_model(), paper_gain(True), 50, 5),
     "kpo_propagated_paper": lambda: ChainPredictor(paper_sized_model(), paper_gain(False), 50, 10,
