@@ -3,12 +3,13 @@
     .venv/bin/python tools/robustness.py [--size full|reduced] [--jobs 2] [--model FILE]
                                          [--tasks T1,T2,T3,T4] [--duration-s 120]
 
-Every controller (kpio, kpio-exact, kpo and the oracle) on the four Table-2 tasks of
-scenarios/robustness.toml (120 s each), one thing varied at a time from the nominal plant (true
-delay 2 s, still water, nominal mass, 16 V):
+Every controller (kpio, kpio-exact, kpo, kpio-exact with the "auto" delay and the oracle) on the
+four Table-2 tasks of scenarios/robustness.toml (120 s each), one thing varied at a time from the
+nominal plant (true delay 2 s, still water, nominal mass, 16 V):
 
-- the delay the controller assumes, ±30 % of the true 2 s in 5 % steps (the oracle assumes none);
-- the true delay, known exactly: τ = 0.4, 1, 2, 3, 4 s;
+- the delay the controller assumes, ±30 % of the true 2 s in 5 % steps (the oracle assumes none;
+  "auto" starts its estimate there, `delay_initial_s`);
+- the true delay, known exactly: τ = 0.4, 1, 2, 3, 4 s ("auto" starts at 2 s and finds it);
 - a water current of 0.1–0.3 m/s from each of four directions (world +x, −x, +y, −y);
 - the mass (and inertia) scale 0.8–1.3; the battery 13–16.8 V;
 - the delay stepping 2 → 3 s at 40 s (scenarios/robustness_delay_step.toml) and jittering
@@ -57,17 +58,32 @@ NOMINAL_DELAY_S = 2.0
 
 @dataclass(frozen=True)
 class Column:
-    """A controller of the matrix: its kind and what its scenario's [controller] gets on top.
-
-    The `"auto"` delay (issue 12 item 1) is one more column once the scenario's controller can
-    take it, e.g. Column("kpio-exact, auto", "kpio-exact", (("assumed_delay_s", "auto"),))."""
+    """A controller of the matrix: its kind and what its scenario's [controller] gets on top."""
 
     label: str
     kind: str
     controller: tuple = ()  # (ControllerSpec field, value) pairs
 
+    @property
+    def auto(self) -> bool:
+        """The delay follows the online estimate (`assumed_delay_s = "auto"`, docs/delay.md)."""
+        return dict(self.controller).get("assumed_delay_s") == "auto"
+
+    def controller_overrides(self, controller: tuple, plant: tuple) -> tuple:
+        """A row's [controller] overrides as this column takes them: none for the oracle (it
+        assumes no delay); for "auto", "auto" stays and a wrong assumed delay (the plant's
+        delay unchanged) is where the estimate starts (`delay_initial_s`)."""
+        if self.kind == "oracle":
+            return ()
+        if self.auto:
+            if any(k == "delay_s" for k, _ in plant):
+                return ()  # the true delay changed: auto starts at its default and finds it
+            return tuple(("delay_initial_s", v) for k, v in controller if k == "assumed_delay_s")
+        return controller
+
 
 COLUMNS = (Column("kpio", "kpio"), Column("kpio-exact", "kpio-exact"), Column("kpo", "kpo"),
+           Column("kpio-exact, auto", "kpio-exact", (("assumed_delay_s", "auto"),)),
            Column("oracle", "oracle"))
 
 
@@ -130,7 +146,7 @@ class Job:
     @property
     def key(self) -> tuple:
         # the oracle assumes no delay: every assumed delay shares its run
-        controller = () if self.column.kind == "oracle" else self.controller
+        controller = self.column.controller_overrides(self.controller, self.plant)
         return (self.scenario, self.column.label, self.task, self.plant, controller, self.duration_s)
 
 
@@ -145,7 +161,7 @@ def _init(model_path: str) -> None:
 def _scenario(job: Job):
     s = load_scenario(SCENARIOS / job.scenario).with_controller(job.column.kind)
     plant, controller = dict(job.plant), dict(job.column.controller)
-    controller.update(() if job.column.kind == "oracle" else job.controller)
+    controller.update(job.column.controller_overrides(job.controller, job.plant))
     s = replace(s, plant=replace(s.plant, **plant), controller=replace(s.controller, **controller))
     if job.duration_s is not None:
         s = replace(s, tasks=tuple(replace(t, duration_s=job.duration_s) for t in s.tasks))
@@ -335,6 +351,23 @@ def overall(cells, table, columns, groups_values) -> tuple[list[str], list]:
     return lines, ranked
 
 
+def ranking(ranked: list) -> str:
+    """'**a** and **b** (182/188 each), then c (151/188), …': the first tie in bold."""
+    groups: list[list] = []
+    for row in ranked:
+        if groups and groups[-1][0][1] == row[1]:
+            groups[-1].append(row)
+        else:
+            groups.append([row])
+
+    def text(group: list, bold: bool) -> str:
+        names = [f"**{r[0]}**" if bold else r[0] for r in group]
+        each = " each" if len(group) > 1 else ""
+        return f"{' and '.join(names)} ({group[0][1]}/{group[0][2]}{each})"
+
+    return ", then ".join(text(g, i == 0) for i, g in enumerate(groups))
+
+
 # --- the figures -----------------------------------------------------------------------------
 
 
@@ -434,15 +467,16 @@ def page(args, cells, done, wall_s, task_wall, ran_now, columns, tasks, groups) 
     full_cells = plan("full", (0, 1, 2, 3), None, columns)
     full_unique = len({job.key for _, _, job in full_cells})
     ran = len({job.key for _, _, job in cells})
-    per_task = task_wall / max(ran_now, 1)  # one process's time per task
+    # one process's time per task, over every task of the page (a cached one keeps its own)
+    per_task = float(np.mean([done[job.key]["wall_s"] for _, _, job in cells]))
     names = ", ".join(load_scenario(SCENARIOS / BASE).tasks[i].name for i in tasks)
     lines = [
         "# Robustness matrix (generated by `tools/robustness.py`; do not edit)", "",
         f"`make robustness` (`tools/robustness.py --size {args.size} --jobs {args.jobs}`): "
         f"{ran} closed-loop tasks ({names} of `scenarios/{BASE}` and its variants, "
-        f"{args.duration_s or 120:g} s each; {ran_now} run in {wall_s / 60:.1f} min on "
-        f"{args.jobs} processes, {per_task:.1f} s of one process per task"
-        + (", the rest from the cache of an earlier, interrupted run of the same code"
+        f"{args.duration_s or 120:g} s each, {per_task:.1f} s of one process per task; "
+        f"{ran_now} run now in {wall_s / 60:.1f} min on {args.jobs} processes"
+        + (f", the other {ran - ran_now} from the cache of earlier runs of this code (`--cache`)"
            if ran_now < ran else "")
         + f"). The full matrix (`--size full`, all four tasks) is {full_unique} tasks: about "
         f"{full_unique * per_task / max(args.jobs, 1) / 60:.0f} min on {args.jobs} processes at "
@@ -460,9 +494,8 @@ def page(args, cells, done, wall_s, task_wall, ran_now, columns, tasks, groups) 
         "approximation, not a limit).", "",
         "## The whole matrix", "",
         *overall_lines, "",
-        f"Most tasks solved over the whole matrix: **{ranked[0][0]}** "
-        f"({ranked[0][1]}/{ranked[0][2]}), then " + ", ".join(f"{r[0]} ({r[1]}/{r[2]})" for r in ranked[1:])
-        + ". Why the shipped default is what it is: docs/decisions/0232-default-by-robustness.md.", "",
+        f"Most tasks solved over the whole matrix: {ranking(ranked)}. Why the shipped default is "
+        "what it is: docs/decisions/0232-default-by-robustness.md.", "",
         ]
     if spectra:
         lines += ["## The hold at nominal", "",
