@@ -48,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"kpiod {kpiod.__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        # argparse %-formats help strings (not descriptions): a literal % is written %%
+        p = sub.add_parser(name, help=help_text.replace("%", "%%"), description=help_text)
         importlib.import_module(module).add_arguments(p)
     return parser
 
