@@ -13,7 +13,9 @@ nominal plant (true delay 2 s, still water, nominal mass, 16 V):
 - a water current of 0.1–0.3 m/s from each of four directions (world +x, −x, +y, −y);
 - the mass (and inertia) scale 0.8–1.3; the battery 13–16.8 V;
 - the delay stepping 2 → 3 s at 40 s (scenarios/robustness_delay_step.toml) and jittering
-  ±0.2 s per command with 5 % loss (scenarios/robustness_jitter.toml).
+  ±0.2 s per command with 5 % loss (scenarios/robustness_jitter.toml);
+- and, outside the matrix's totals, the 52 tests of scenarios/paper_52.toml with kpio assuming
+  0.7–1.3 × the true 2 s, beside the oracle (issue 12: ≥ 51/52, each within 1.10 × the oracle).
 
 Per cell: the tasks solved (success on the true state, `kpiod/sim/metrics.py`), NRMSE over the
 oracle's on the same task and plant (mean over the solved tasks), the steady error (the largest
@@ -27,6 +29,7 @@ task; nothing here tunes the plant or the metrics. One command makes every figur
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import multiprocessing
@@ -97,10 +100,19 @@ class Group:
     values: tuple
     reduced: tuple
     scenario: str = BASE
+    tasks: tuple | None = None
+    """Task indices of its own scenario (None: the matrix's Table-2 tasks, `--tasks`)."""
+    columns: tuple | None = None
+    """Column labels it runs (None: every column)."""
+
+    @property
+    def in_matrix(self) -> bool:
+        """Counted in the whole matrix's totals (the Table-2 tasks; not the 52 tests)."""
+        return self.tasks is None
 
     def overrides(self, value) -> dict:
         """Plant and controller overrides for one value: {"plant": {...}, "controller": {...}}."""
-        if self.key == "assumed_delay":
+        if self.key.startswith("assumed_delay"):
             return {"controller": {"assumed_delay_s": round(value * NOMINAL_DELAY_S, 4)}}
         if self.key == "delay":
             return {"plant": {"delay_s": value}, "controller": {"assumed_delay_s": value}}
@@ -130,6 +142,9 @@ GROUPS = (
           ("step",), "robustness_delay_step.toml"),
     Group("jitter", "Delay jitter ±0.2 s, 5 % loss (controllers assume 2 s)", "", ("jitter",),
           ("jitter",), "robustness_jitter.toml"),
+    Group("assumed_delay_52", "The 52 tests, assumed delay (true 2 s)", "× true",
+          (0.7, 0.85, 1.0, 1.15, 1.3), (0.7, 1.3), "paper_52.toml", tuple(range(52)),
+          ("kpio", "oracle")),
 )
 
 
@@ -158,8 +173,13 @@ def _init(model_path: str) -> None:
     _MODEL = load_model(model_path, DT_S)
 
 
+@functools.cache
+def _scenario_file(name: str):
+    return load_scenario(SCENARIOS / name)
+
+
 def _scenario(job: Job):
-    s = load_scenario(SCENARIOS / job.scenario).with_controller(job.column.kind)
+    s = _scenario_file(job.scenario).with_controller(job.column.kind)
     plant, controller = dict(job.plant), dict(job.column.controller)
     controller.update(job.column.controller_overrides(job.controller, job.plant))
     s = replace(s, plant=replace(s.plant, **plant), controller=replace(s.controller, **controller))
@@ -196,7 +216,7 @@ def plan(size: str, tasks: tuple[int, ...], duration_s: float | None, columns,
     """(group, value, job) for every cell of the matrix, the nominal hold's spectra kept."""
     cells = []
     for group in groups:
-        base = load_scenario(SCENARIOS / group.scenario)
+        base = _scenario_file(group.scenario)
         for value in (group.values if size == "full" else group.reduced):
             o = group.overrides(value)
             # what the scenario already has is no override: the nominal plant runs once
@@ -205,7 +225,9 @@ def plan(size: str, tasks: tuple[int, ...], duration_s: float | None, columns,
             controller = tuple(sorted((k, v) for k, v in o.get("controller", {}).items()
                                       if getattr(base.controller, k) != v))
             for column in columns:
-                for task in tasks:
+                if group.columns is not None and column.label not in group.columns:
+                    continue
+                for task in (tasks if group.tasks is None else group.tasks):
                     keep = group.key == "delay" and value == NOMINAL_DELAY_S and task == tasks[0]
                     cells.append((group, value, Job(group.scenario, column, task, plant, controller,
                                                     duration_s, keep)))
@@ -263,6 +285,9 @@ class Cell:
     def ratio(self) -> float | None:
         return float(np.mean(self.ratios)) if self.ratios else None
 
+    def ratio_max(self) -> float | None:
+        return float(np.max(self.ratios)) if self.ratios else None
+
     def worst(self, values) -> float | None:
         return max(values) if values else None
 
@@ -296,12 +321,13 @@ def _f(value, spec: str) -> str:
 
 
 def _value_label(group: Group, value) -> str:
-    if group.key == "assumed_delay":
+    if group.key.startswith("assumed_delay"):
         return f"{value:.2f} ({value * NOMINAL_DELAY_S:.2f} s)"
     return f"{value:g} {group.unit}".strip() if not isinstance(value, str) else value
 
 
 def group_table(group: Group, values, table, columns) -> list[str]:
+    columns = [c for c in columns if group.columns is None or c.label in group.columns]
     head = "| " + group.unit + " | " if group.unit else "|  | "
     lines = [head + " | ".join(c.label for c in columns) + " |",
              "|---|" + "---|" * len(columns)]
@@ -310,7 +336,8 @@ def group_table(group: Group, values, table, columns) -> list[str]:
         for c in columns:
             cell = table[(group.key, value)][c.label]
             hold = cell.hold_mean()
-            row.append(f"{cell.solved}/{cell.tasks}, {_f(cell.ratio(), '.3f')}, "
+            row.append(f"{cell.solved}/{cell.tasks}, {_f(cell.ratio(), '.3f')} "
+                       f"(≤ {_f(cell.ratio_max(), '.3f')}), "
                        f"{_f(cell.worst(cell.steady_true), '.3f')} / "
                        f"{_f(cell.worst(cell.steady_estimate), '.3f')} m, "
                        f"{_f(None if hold is None else hold[1], '.2f')} / "
@@ -463,7 +490,8 @@ def page(args, cells, done, wall_s, task_wall, ran_now, columns, tasks, groups) 
         if job.keep_hold and "hold_command" in out:
             spectra[job.column.label] = out["hold_command"]
     figs = figures(table, groups_values, columns, spectra)
-    overall_lines, ranked = overall(cells, table, columns, groups_values)
+    overall_lines, ranked = overall(cells, table, columns,
+                                    [(g, v) for g, v in groups_values if g.in_matrix])
     full_cells = plan("full", (0, 1, 2, 3), None, columns)
     full_unique = len({job.key for _, _, job in full_cells})
     ran = len({job.key for _, _, job in cells})
@@ -474,7 +502,8 @@ def page(args, cells, done, wall_s, task_wall, ran_now, columns, tasks, groups) 
         "# Robustness matrix (generated by `tools/robustness.py`; do not edit)", "",
         f"`make robustness` (`tools/robustness.py --size {args.size} --jobs {args.jobs}`): "
         f"{ran} closed-loop tasks ({names} of `scenarios/{BASE}` and its variants, "
-        f"{args.duration_s or 120:g} s each, {per_task:.1f} s of one process per task; "
+        f"{args.duration_s or 120:g} s each, and the 52 tests of `scenarios/paper_52.toml`, 120 s "
+        f"each; {per_task:.1f} s of one process per task; "
         f"{ran_now} run now in {wall_s / 60:.1f} min on {args.jobs} processes"
         + (f", the other {ran - ran_now} from the cache of earlier runs of this code (`--cache`)"
            if ran_now < ran else "")
@@ -493,6 +522,7 @@ def page(args, cells, done, wall_s, task_wall, ran_now, columns, tasks, groups) 
         "(exact only for a fixed delay: after the delay step and under jitter it is an "
         "approximation, not a limit).", "",
         "## The whole matrix", "",
+        "The Table-2 tasks of every row group but the 52 tests (their own section, last):", "",
         *overall_lines, "",
         f"Most tasks solved over the whole matrix: {ranking(ranked)}. Why the shipped default is "
         "what it is: docs/decisions/0232-default-by-robustness.md.", "",
@@ -505,8 +535,8 @@ def page(args, cells, done, wall_s, task_wall, ran_now, columns, tasks, groups) 
                   "![robustness/hold-spectrum.png](robustness/hold-spectrum.png)", ""]
     for group, values in groups_values:
         lines += [f"## {group.title}", "",
-                  "Per controller: solved, NRMSE / oracle, steady error true / estimate, hold rms "
-                  "sway / heave.", ""]
+                  "Per controller: solved, NRMSE / oracle mean (≤ the largest), steady error true / "
+                  "estimate, hold rms sway / heave.", ""]
         lines += group_table(group, values, table, columns) + [""]
         stem = f"robustness/{group.key.replace('+', 'plus').replace('-', 'minus')}.png"
         if stem in figs:
