@@ -1,8 +1,9 @@
 """The predictors' fast forms compute what their plain forms compute.
 
 Every predictor form (kpio and kpo, n from 1 to 50, re-lifted or not, per-link
-gains, one discrepancy for the whole chain, kpio-exact at τ = 50 and τ = 0; on the shipped model with its stored gains and velocity
-innovation filter, and on the bench's paper-sized model) is run over 300 ticks of one scene next
+gains, one discrepancy for the whole chain, kpio-exact at τ = 50 and τ = 0; on the shipped
+model with its stored gains and velocity innovation filter, and on the bench's paper-sized
+model) is run over 300 ticks of one scene next
 to `PlainChain` / `PlainExact` below: eq. 20 and the exact rollout written link by link and step
 by step with `KoopmanModel.step` and `Observables.lift`, in the order the docstrings of
 kpiod/control/chain.py, exact.py and batch.py give, with no batching, ring buffers or product
