@@ -256,9 +256,9 @@ class ControllerConfig:
         "0018-delayed-form-removed.md); the key is still read so that older files and "
         "recordings load.")
     assumed_delay_s: float | Literal["auto"] = _key(
-        2.0, "Input delay τ the predictors see ahead (whole ticks), or \"auto\": kpio-exact "
-        "follows the delay estimated online within [delay_min_s, delay_max_s], starting at "
-        "delay_initial_s (docs/delay.md).", "s", 0, 10)
+        2.0, "Input delay τ the predictors see ahead (whole ticks), or \"auto\": the "
+        "controller (kpio, kpo or kpio-exact) follows the delay estimated online within "
+        "[delay_min_s, delay_max_s], starting at delay_initial_s (docs/delay.md).", "s", 0, 10)
     delay_min_s: float = _key(0.2, "With assumed_delay_s = \"auto\": the shortest delay searched "
                               "(whole ticks; an estimate on it, other than 0, is a fault: the "
                               "delay may be shorter).", "s", 0, 10)
@@ -268,7 +268,9 @@ class ControllerConfig:
                                   "first estimate, within [delay_min_s, delay_max_s] "
                                   "(docs/decisions/0043-auto-delay.md).", "s", 0, 10)
     n_predictors: int = _key(0, "Predictors in the chain (τ/n whole); 0 = automatic: the "
-                             "stored design whose link is closest to 5 ticks.", "", 0, 250)
+                             "stored design whose link is closest to 5 ticks (with "
+                             "\"auto\": ⌈τ/5⌉ links, the last one shorter; leave it 0).",
+                             "", 0, 250)
     model_file: str = _key("", "Model file (.npz); empty = the packaged "
                            "kpiod/data/default_model.npz.")
     allow_sim_model: bool = _key(False, "Accept a model fitted on simulated data "
@@ -565,9 +567,9 @@ def _check_delay(c: ControllerConfig, rate: float) -> None:
             raise ConfigError(f"$.controller.n_predictors: {n} does not divide τ = {tau} ticks "
                               f"({c.assumed_delay_s} s at {rate} Hz)")
         return
-    if c.kind != "kpio-exact":
-        raise ConfigError(f'$.controller.assumed_delay_s: "auto" runs kpio-exact (its delay '
-                          f'changes in the loop), not {c.kind!r}')
+    if c.kind == "pid":
+        raise ConfigError('$.controller.assumed_delay_s: "auto" moves a predictor\'s delay '
+                          '(kpio, kpo or kpio-exact); pid predicts nothing')
     if c.n_predictors:
         raise ConfigError('$.controller.n_predictors: has no meaning with assumed_delay_s = '
                           '"auto"; leave it 0')
@@ -579,6 +581,10 @@ def _check_delay(c: ControllerConfig, rate: float) -> None:
     if not c.delay_min_s <= c.delay_initial_s <= c.delay_max_s:
         raise ConfigError(f"$.controller.delay_initial_s: {c.delay_initial_s} s outside the "
                           f"search range [{c.delay_min_s}, {c.delay_max_s}] s")
+    if round(c.delay_initial_s * rate) < 1:
+        raise ConfigError(f"$.controller.delay_initial_s: {c.delay_initial_s} s is less than "
+                          f"one tick at {rate} Hz (the predictors start at least one tick "
+                          f"ahead)")
 
 
 def check_setpoint(safety: SafetyConfig, x: float, y: float, z: float) -> str | None:

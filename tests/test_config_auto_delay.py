@@ -9,7 +9,7 @@ from kpiod.config import ConfigError, dump_config, parse_config
 from kpiod.sim.scenario import ScenarioError, parse_scenario
 
 HEAD = "schema_version = 1\n[controller]\n"
-EXACT = HEAD + 'kind = "kpio-exact"\n'  # "auto" runs kpio-exact; the default kind is kpio
+EXACT = HEAD + 'kind = "kpio-exact"\n'
 
 
 def error_of(text: str) -> str:
@@ -28,13 +28,21 @@ def test_auto_is_read_with_its_range_and_dumps_back():
     assert parse_config(HEAD + "assumed_delay_s = 3\n").controller.assumed_delay_s == 3.0
 
 
+@pytest.mark.parametrize("kind", ["kpio", "kpo", "kpio-exact"])
+def test_auto_is_read_with_every_predictor(kind):
+    c = parse_config(HEAD + f'kind = "{kind}"\nassumed_delay_s = "auto"\n').controller
+    assert (c.kind, c.assumed_delay_s) == (kind, "auto")
+
+
 @pytest.mark.parametrize("text, message", [
     ('assumed_delay_s = "fast"', "$.controller.assumed_delay_s: expected float or one of 'auto', "
                                  "got str 'fast'"),
     ("assumed_delay_s = true", "$.controller.assumed_delay_s: expected float or one of 'auto'"),
     ("assumed_delay_s = 11", "$.controller.assumed_delay_s: 11.0 outside [0, 10] s"),
-    ('assumed_delay_s = "auto"\nkind = "kpio"', '"auto" runs kpio-exact (its delay changes in '
-                                                "the loop), not 'kpio'"),
+    ('assumed_delay_s = "auto"\nkind = "pid"', '"auto" moves a predictor\'s delay (kpio, kpo or '
+                                               "kpio-exact); pid predicts nothing"),
+    ('assumed_delay_s = "auto"\ndelay_min_s = 0\ndelay_initial_s = 0.02',
+     "$.controller.delay_initial_s: 0.02 s is less than one tick"),
     ('assumed_delay_s = "auto"\nn_predictors = 5', "$.controller.n_predictors: has no meaning"),
     ('assumed_delay_s = "auto"\ndelay_min_s = 2.0\ndelay_max_s = 2.16',
      "$.controller.delay_max_s: the search range [2.0, 2.16] s holds fewer than 6 ticks"),

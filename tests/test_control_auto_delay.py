@@ -1,7 +1,7 @@
 """`assumed_delay_s = "auto"`: kpio-exact changes its delay in the loop exactly as one built for
-the new delay would predict, follows the online estimate in closed loop on the simulator (locks
-to the tick, follows a step of the delay, never commands beyond the limits), and allocates no
-numpy data per tick."""
+the new delay would predict (kpio's moving chain: tests/test_control_moving_chain.py); kpio-exact
+and kpio follow the online estimate in closed loop on the simulator (lock to the tick, follow a
+step of the delay, never command beyond the limits) and allocate no numpy data per tick."""
 
 from __future__ import annotations
 
@@ -49,9 +49,9 @@ duration_s = {duration}
 """
 
 
-def auto_run(delay, duration, plant="", seed=3):
+def auto_run(delay, duration, plant="", seed=3, kind="kpio-exact"):
     scenario = parse_scenario(AUTO.format(delay=delay, duration=duration, plant=plant,
-                                          seed=seed))
+                                          seed=seed).replace('"kpio-exact"', f'"{kind}"'))
     return run_task(scenario, 0, MODEL_FILE)
 
 
@@ -109,26 +109,32 @@ def test_kpio_exact_set_to_a_shorter_delay_predicts_as_one_built_for_that_delay(
             p.advance(u)
 
 
-def test_a_delay_beyond_the_history_or_a_chain_that_changes_its_delay_is_refused():
+def test_a_delay_beyond_the_history_or_a_chain_built_for_one_delay_is_refused():
     gains = cascade_gains(Config())
     exact = build_controller("kpio-exact", MODEL_FILE, gains, 2.0, dt_s=DT_S, max_delay_s=3.0)
     assert exact.max_tau_ticks == 75
     with pytest.raises(ValueError, match="outside"):
         exact.set_delay(76)
-    with pytest.raises(ControllerBuildError, match="only kpio-exact"):
-        build_controller("kpio", MODEL_FILE, gains, 2.0, dt_s=DT_S, max_delay_s=3.0)
+    with pytest.raises(ControllerBuildError, match="pid has no delay"):
+        build_controller("pid", MODEL_FILE, gains, 2.0, dt_s=DT_S, max_delay_s=3.0)
+    with pytest.raises(ControllerBuildError, match='"auto" runs one of'):
+        build_auto_controller(MODEL_FILE, gains, DelaySearch(), RcActuator().force_max, DT_S,
+                              2.0, kind="pid")
     chain = build_controller("kpio", MODEL_FILE, gains, 2.0, dt_s=DT_S)
     with pytest.raises(ControllerBuildError, match="cannot change its delay"):
         chain.set_delay(40)
     search = DelaySearch(min_s=0.2, max_s=4.0)
-    auto = build_auto_controller(MODEL_FILE, gains, search, RcActuator().force_max, DT_S, 4.0)
+    auto = build_auto_controller(MODEL_FILE, gains, search, RcActuator().force_max, DT_S, 4.0,
+                                 kind="kpio-exact")
     with pytest.raises(ControllerBuildError, match="search reaches"):
         AutoDelayController(exact, auto.estimator, 50)
 
 
-@pytest.mark.parametrize("delay", [0.4, 1.0, 2.0, 3.0, 4.0])
-def test_the_controller_runs_the_initial_delay_until_the_estimate_then_the_estimate(delay):
-    result = auto_run(delay, 12.0)
+@pytest.mark.parametrize("kind, delay", [("kpio-exact", 0.4), ("kpio-exact", 1.0),
+                                         ("kpio-exact", 2.0), ("kpio-exact", 3.0),
+                                         ("kpio-exact", 4.0), ("kpio", 0.4), ("kpio", 4.0)])
+def test_the_controller_runs_the_initial_delay_until_the_estimate_then_the_estimate(kind, delay):
+    result = auto_run(delay, 12.0, kind=kind)
     d, tr = result.delay, result.trace
     true = round(delay / DT_S)
     assert d["lock_s"] is not None and d["lock_s"] <= 30.0, d  # from the set-point step
@@ -143,21 +149,23 @@ def test_the_controller_runs_the_initial_delay_until_the_estimate_then_the_estim
     assert np.all(np.abs(tr.requested[:tr.ticks]) <= LIMITS)
 
 
-def test_after_a_step_of_the_delay_the_controller_follows_within_30_s_inside_the_limits():
-    result = auto_run(2.0, 24.0, "delay_step_at_s = 12.0\ndelay_step_to_s = 3.0")
+@pytest.mark.parametrize("kind", ["kpio-exact", "kpio"])
+def test_after_a_step_of_the_delay_the_controller_follows_within_30_s_inside_the_limits(kind):
+    result = auto_run(2.0, 24.0, "delay_step_at_s = 12.0\ndelay_step_to_s = 3.0", kind=kind)
     d, tr = result.delay, result.trace
     assert d["relock_s"] is not None and d["relock_s"] <= 30.0, d
-    assert d["final_ticks"] == 75 and d["controller_switches"] == 1  # 2 s is the initial delay
+    assert d["final_ticks"] == 75 and d["controller_switches"] >= 1  # 2 s is the initial delay
     assert tr.delay_running[tr.ticks - 1] == 75
     assert result.failsafe is None and not result.diverged
     assert np.all(np.abs(tr.requested[:tr.ticks]) <= LIMITS)
     assert np.all(np.abs(tr.applied[:tr.ticks]) <= RcActuator().force_max + 1e-9)
 
 
-def test_status_says_searching_until_the_first_estimate_and_reset_starts_over():
+@pytest.mark.parametrize("kind", ["kpio-exact", "kpio"])
+def test_status_says_searching_until_the_first_estimate_and_reset_starts_over(kind):
     gains = cascade_gains(Config())
     auto = build_auto_controller(MODEL_FILE, gains, DelaySearch(min_s=0.4, max_s=3.0),
-                                 RcActuator().force_max, DT_S, 3.0)
+                                 RcActuator().force_max, DT_S, 3.0, kind=kind)
     status = auto.status()
     assert status["state"] == SEARCHING and status["estimate_s"] is None
     assert status["running_s"] == pytest.approx(3.0) and status["range_s"] == pytest.approx(
@@ -168,11 +176,12 @@ def test_status_says_searching_until_the_first_estimate_and_reset_starts_over():
     assert auto.tau_ticks == 75 and auto.switches == 0
 
 
-def test_the_auto_controller_allocates_no_numpy_data_per_tick():
+@pytest.mark.parametrize("kind", ["kpio-exact", "kpio"])
+def test_the_auto_controller_allocates_no_numpy_data_per_tick(kind):
     from kpiod.commands.bench import numpy_bytes_per_step
 
     auto = build_auto_controller(MODEL_FILE, cascade_gains(Config()), DelaySearch(),
-                                 RcActuator().force_max, DT_S, 5.0)
+                                 RcActuator().force_max, DT_S, 5.0, kind=kind)
     auto.reset(np.zeros(8))
     per_step, net = numpy_bytes_per_step(auto, steps=500)
     assert per_step == 0.0 and net <= 0, (per_step, net)

@@ -1,20 +1,21 @@
 """The predictors' fast forms compute what their plain forms compute.
 
-Every predictor form (kpio and kpo, n from 1 to 50, re-lifted or not, per-link
-gains, one discrepancy for the whole chain, kpio-exact at τ = 50 and τ = 0; on the shipped model with its stored gains and velocity
+Every predictor form (kpio and kpo, n from 1 to 50, re-lifted or not, per-link gains, one
+discrepancy for the whole chain, kpio-exact at τ = 50 and τ = 0, the moving chain of "auto"
+across four switches of its delay; on the shipped model with its stored gains and velocity
 innovation filter, and on the bench's paper-sized model) is run over 300 ticks of one scene next
-to `PlainChain` / `PlainExact` below: eq. 20 and the exact rollout written link by link and step
-by step with `KoopmanModel.step` and `Observables.lift`, in the order the docstrings of
-kpiod/control/chain.py, exact.py and batch.py give, with no batching, ring buffers or product
-forms. ŷ[k+τ] must agree per output component within RTOL of that component's largest magnitude
-in the case.
+to `PlainChain` / `PlainMovingChain` / `PlainExact` below: eq. 20 and the exact rollout
+written link by link and step by step with `KoopmanModel.step` and `Observables.lift`, in the
+order the docstrings of kpiod/control/chain.py, moving_chain.py, exact.py and batch.py give,
+with no batching, ring buffers or product forms. ŷ[k+τ] must agree per output component
+within RTOL of that component's largest magnitude in the case.
 
 RTOL = 1e-10. Both forms are the same arithmetic in another order, so they differ by round-off
-carried through 300 ticks: measured ≤ 6.4e-14 (the delayed form, since removed, at n = 10;
-≤ 1.2e-14 for every other form), and a 1e-15 relative perturbation of the measurements moves
-the fast form's predictions by ≤ 4.9e-14. RTOL is 1500× the worst measured difference; a wrong
-term or a misplaced command moves predictions by 1e-4 and more. The scene: yaw turning through
-±π (measured wrapped), varying commands, DVL dropouts.
+carried through 300 ticks: measured ≤ 6.4e-14 (the delayed form, since removed, at n = 10; ≤
+1.3e-14 for every other form, the moving chains included), and a 1e-15 relative perturbation of
+the measurements moves the fast form's predictions by ≤ 4.9e-14. RTOL is 1500× the worst
+measured difference; a wrong term or a misplaced command moves predictions by 1e-4 and more. The
+scene: yaw turning through ±π (measured wrapped), varying commands, DVL dropouts.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from kpiod.control.cascade import CascadeGains
 from kpiod.control.chain import ChainPredictor
 from kpiod.control.controller import build_controller
 from kpiod.control.exact import ExactPredictor
+from kpiod.control.moving_chain import MovingChain
 from kpiod.model.modelfile import load_model
 
 SHIPPED = Path(__file__).parents[1] / "kpiod" / "data" / "default_model.npz"
@@ -93,12 +95,19 @@ class PlainChain:
 
     def __init__(self, model, gain, tau: int, n: int, integral: bool, relift: bool,
                  beta: float = 0.0, shared: bool = False):
-        self.model, self.tau, self.n, self.h = model, tau, n, tau // n
+        self.model, self.tau, self.n = model, tau, n
+        self.horizons = [tau // n] * n
+        """h_i of each link: link i estimates x[k + H_i], H_i = h_1 + … + h_i."""
+        self.depth = tau + 1
         self.integral, self.relift, self.beta = integral, relift, beta
         self.shared = shared and integral and n > 1
         self.N = model.N
         gain = np.asarray(gain, dtype=float)
         self.K = np.broadcast_to(gain, (n, *gain.shape[-2:])) if gain.ndim == 2 else gain
+
+    def reached(self, i: int) -> int:
+        """H_i for the 0-based link i (H_{−1} = 0)."""
+        return sum(self.horizons[:i + 1])
 
     def lift(self, y8: np.ndarray) -> np.ndarray:
         return self.model.lift(y8, np.zeros(self.N))
@@ -106,7 +115,7 @@ class PlainChain:
     def reset(self, y, u0) -> None:
         start = np.concatenate([self.lift(np.asarray(y, dtype=float)), np.zeros(Q)])
         self.w = [start.copy() for _ in range(self.n)]
-        self.commands = deque([np.asarray(u0, dtype=float)] * (self.tau + 1), maxlen=self.tau + 1)
+        self.commands = deque([np.asarray(u0, dtype=float)] * self.depth, maxlen=self.depth)
         self.f = np.zeros(3)
 
     def observe(self, y, valid) -> None:
@@ -125,14 +134,15 @@ class PlainChain:
             self.model.observables.lift(nxt[4:8], nxt[4:])
         return nxt
 
-    def reference(self, i: int) -> np.ndarray:
-        """C r_i: link i−1's state (the lifted measurement for i = 0) rolled h steps."""
+    def reference(self, i: int, older: int = 0) -> np.ndarray:
+        """C r_i: link i−1's state (the lifted measurement for i = 0) rolled h_i steps over
+        u[k − τ + H_{i−1} + j] (`older`: each command that many pushes older)."""
         z = self.lift(self.y) if i == 0 else self.w[i - 1][:self.N].copy()
         if i > 0 and self.relift:
             z = self.lift(z[:Q])
         d = self.w[i][self.N:]
-        for j in range(self.h):
-            z = self.model_step(z, self.commands[(self.n - i) * self.h - j], d)
+        for j in range(self.horizons[i]):
+            z = self.model_step(z, self.commands[self.tau - self.reached(i - 1) - j + older], d)
         return z[:Q]
 
     def advance(self, u) -> None:
@@ -153,7 +163,8 @@ class PlainChain:
             c[:len(self.K[i])] = self.K[i] @ eps
             c[0:2] = R @ c[0:2]
             c[self.N:self.N + 2] = R @ c[self.N:self.N + 2]
-            z = self.model.step(w[:self.N], self.commands[(self.n - 1 - i) * self.h], np.zeros(self.N))
+            z = self.model.step(w[:self.N], self.commands[self.tau - self.reached(i)],
+                                np.zeros(self.N))
             z[:Q] += w[self.N:]
             if self.relift:
                 z[:Q] -= c[:Q]
@@ -165,6 +176,52 @@ class PlainChain:
             for w in new[1:]:
                 w[self.N:] = new[0][self.N:]
         self.w = new
+
+
+class PlainMovingChain(PlainChain):
+    """`PlainChain` over the history of `max_tau`, whose delay moves (`set_delay`, after an
+    advance): n = ⌈τ/h⌉ links, h ticks each but the last (τ − (n−1)h ticks), each link with the
+    design for its own length; then, in order, links 2 … n restart at their references over
+    the commands they are fed from the next tick on (each one push older now), with their d."""
+
+    def __init__(self, model, gains: dict, h: int, tau: int, max_tau: int, integral: bool,
+                 relift: bool, beta: float = 0.0, shared: bool = False):
+        self.gains, self.link_ticks = gains, h
+        super().__init__(model, gains[h], tau, 1, integral, relift, beta)
+        self.shared_option, self.depth = shared, max_tau + 1
+        self.moved_to(tau)
+
+    def moved_to(self, tau: int) -> None:
+        h = self.link_ticks
+        n = -(-tau // h)
+        self.tau, self.n = tau, n
+        self.horizons = [h] * (n - 1) + [tau - (n - 1) * h]
+        self.K = np.stack([np.asarray(self.gains[r], dtype=float) for r in self.horizons])
+        self.shared = self.shared_option and self.integral and n > 1
+
+    def reset(self, y, u0) -> None:
+        super().reset(y, u0)
+        self.w = [self.w[0].copy() for _ in range(-(-(self.depth - 1) // self.link_ticks))]
+
+    @property
+    def prediction(self) -> np.ndarray:
+        return self.w[self.n - 1][:Q]
+
+    def set_delay(self, tau: int) -> None:
+        before = self.n
+        self.moved_to(tau)
+        for i in range(1, self.n):
+            if self.shared:  # the reference takes link i's d: link 1's
+                self.w[i][self.N:] = self.w[0][self.N:]
+            elif i >= before:  # not running till now: the d of the link before
+                self.w[i][self.N:] = self.w[i - 1][self.N:]
+            self.w[i][:self.N] = self.lift(self.reference(i, older=-1))
+
+    def advance(self, u) -> None:
+        running, rest = self.w[:self.n], self.w[self.n:]
+        self.w = running
+        super().advance(u)
+        self.w = self.w + rest
 
 
 class PlainExact:
@@ -268,3 +325,55 @@ def test_the_fast_form_predicts_what_the_plain_form_predicts(name):
 def test_the_shipped_predictors_filter_the_velocity_innovation():
     """The shipped cases exercise the β filter (stored with the shipped model)."""
     assert CASES["kpio_propagated_shipped"]().velocity_innovation_filter > 0.0
+
+
+# --- a delay that moves (control/moving_chain.py) ----------------------------------------------
+SWITCHES = {60: 53, 120: 3, 180: 77, 240: 125}
+"""Tick → the delay (ticks) a moving chain switches to after that tick's advance: off the link
+grid, below one link, back up, to the longest."""
+
+
+def moving_predictions(predictor) -> np.ndarray:
+    """`predictions` with the delay moved at `SWITCHES`."""
+    y0, _, u0 = scene(0)
+    predictor.reset(y0, u0)
+    out = np.zeros((TICKS, 8))
+    for k in range(TICKS):
+        y, valid, u = scene(k)
+        predictor.observe(y, valid)
+        out[k] = predictor.prediction
+        predictor.advance(u)
+        if k in SWITCHES:
+            predictor.set_delay(SWITCHES[k])
+    return out
+
+
+def shipped_moving(name: str):
+    return build_controller(name, load_model(SHIPPED), CascadeGains(), 2.0,
+                            max_delay_s=5.0).predictor
+
+
+def paper_moving(shared: bool):
+    gains = {r: paper_gain(True, 0.004 * (r + 1)) for r in range(1, 6)}
+    return MovingChain(paper_sized_model(), gains, 5, 50, 125, shared_discrepancy=shared)
+
+
+MOVING = {
+    "kpio_moving_shipped": lambda: shipped_moving("kpio"),
+    "kpo_moving_shipped": lambda: shipped_moving("kpo"),
+    "kpio_moving_no_relift_paper": lambda: paper_moving(False),
+    "kpio_moving_one_discrepancy_no_relift_paper": lambda: paper_moving(True),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MOVING))
+def test_a_moving_chain_predicts_what_its_plain_form_predicts_across_switches(name):
+    fast = MOVING[name]()
+    plain = PlainMovingChain(fast.model, fast.gains, fast.h, fast.tau, fast.max_tau,
+                             fast.integral, fast.relift,
+                             fast.velocity_innovation_filter, fast.shared_discrepancy)
+    got, want = moving_predictions(fast), moving_predictions(plain)
+    assert np.all(np.isfinite(want)) and np.ptp(want[:, 0]) > 0.1, f"{name}: the scene should move it"
+    scale = np.maximum(np.abs(want).max(axis=0), 1e-3)
+    worst = np.max(np.abs(got - want) / scale)
+    assert worst <= RTOL, f"{name}: relative deviation {worst:.3g}"

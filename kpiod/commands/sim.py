@@ -15,8 +15,9 @@ per task the errors against time and the trajectory as PNG (matplotlib, imported
 alongside the controller, which does not use it (docs/delay.md): each task then reports the
 final estimate τ̂, the time from the set-point step until it is within ±1 tick of the true
 delay for good (`lock`), and after a step of the true delay the time to get back (`relock`).
-`--auto-delay` (or `[controller] assumed_delay_s = "auto"`) makes kpio-exact's delay follow
-that estimate (`control/auto_delay.py`); the report then also counts the controller's switches.
+`--auto-delay` (or `[controller] assumed_delay_s = "auto"`) makes the controller's delay
+(kpio, kpo or kpio-exact) follow that estimate (`control/auto_delay.py`); the report then also
+counts the controller's switches.
 
 Exit codes: 0 when every task ran (whether or not it succeeded), 2 for a bad scenario file
 (the message names the file and the key), a model file that cannot be used, or a controller
@@ -56,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run the online delay estimator alongside and report it")
     parser.add_argument("--auto-delay", action="store_true",
                         help="the controller's delay follows the online estimate "
-                             "(assumed_delay_s = \"auto\"; kpio-exact)")
+                             "(assumed_delay_s = \"auto\"; kpio, kpo, kpio-exact)")
 
 
 class _Progress:

@@ -3,13 +3,18 @@
 The estimator (`control/delay_estimator.py`) runs beside the controller on every tick, fed what
 the controller is fed, engaged or not: the measurement, the innovation mask and the DVL
 velocity's age (`DelayEstimator.observe`, in `step`), then the command applied
-(`DelayEstimator.advance`, in `commit`). The controller is kpio-exact built for the longest
-delay of the search range (`build_controller(max_delay_s=…)`): its command history and its
-rollout are kept for that delay, and `Controller.set_delay(d)` makes it predict d ticks ahead
-from the next tick on — the observer fed u[k−d], the rollout over the last d − 1 commands. A
-design per candidate delay on the tick grid, without one controller per delay: kpio-exact's
-gain (the h = 0 observer) does not depend on τ, and the rollout of a shorter delay is the last
-steps of the longest one (`ReliftedRollout.start_at`).
+(`DelayEstimator.advance`, in `commit`). The controller is built for the longest delay of the
+search range (`build_controller(max_delay_s=…)`), and `Controller.set_delay(d)` makes it predict
+d ticks ahead from the next tick on, from designs made at start-up, without one controller per
+delay:
+
+    kpio, kpo    a `MovingChain` (`control/moving_chain.py`): ⌈d/h⌉ links of the stored
+                 design's h ticks, the last one shorter with the design for its length; the
+                 links after it idle. At a switch link 1 and d are kept, links 2 … n restart
+                 at their propagated references over the new delay's commands.
+    kpio-exact   the observer fed u[k−d], the rollout over the last d − 1 commands: its gain
+                 (the h = 0 observer) does not depend on τ, and the rollout of a shorter delay
+                 is the last steps of the longest one (`ReliftedRollout.start_at`).
 
 The delay the controller runs (`running_ticks`):
 
@@ -18,30 +23,39 @@ The delay the controller runs (`running_ticks`):
                 until the estimator decides otherwise — its hysteresis and dwell)
     fault       τ̂ on a bound of the range (`DelayEstimator.fault`): the bound, reported
 
-The switch is taken at the end of a tick (after `commit`), so a tick's prediction and its
-commit see one delay. Bumpless: the history is the command actually applied (kept for the
-longest delay, so it holds every candidate's commands), the observer's estimate of x[k] and the
-cascade's states carry over; the observer's discrepancy d is kept or cleared by `keep_d`
-(docs/decisions/0043-auto-delay.md). A switch changes the prediction only: the command still
-goes through the cascade's rate and force limits and the daemon's command limiter, so it never
-exceeds them. `switch` holds (from, to) ticks on the tick a switch was taken, for the caller's
-event. Nothing is allocated per tick.
+(an estimate of 0 ticks runs 1 tick: every predictor built for a delay predicts at least one
+tick ahead). The switch is taken at the end of a tick (after `commit`), so a tick's prediction
+and its commit see one delay. Bumpless: the history is the command actually applied (kept for
+the longest delay, so it holds every candidate's commands), the predictors' estimates carry
+over as above and the cascade's states are kept; the observer's discrepancy d is kept or
+cleared by `keep_d` (docs/decisions/0043-auto-delay.md). A switch changes the prediction only:
+the command still goes through the cascade's rate and force limits and the daemon's command
+limiter, so it never exceeds them. `switch` holds (from, to) ticks on the tick a switch was
+taken, for the caller's event. Nothing is allocated per tick.
 """
 
 from __future__ import annotations
 
 import math
 
-from kpiod.control.controller import Controller, ControllerBuildError, build_controller
+from kpiod.control.controller import (
+    MAX_LINK_TIME_CONSTANT_S,
+    Controller,
+    ControllerBuildError,
+    build_controller,
+)
 from kpiod.control.delay_estimator import AxisModel, DelayEstimator, DelaySearch
 
 SEARCHING, FOLLOWING, FAULT = "searching", "following", "fault"
+AUTO_CONTROLLERS = ("kpio", "kpo", "kpio-exact")
+"""The controllers whose delay can follow the estimate."""
 
 
 class AutoDelayController:
     """A `Controller` (same per-tick interface) whose delay follows a `DelayEstimator`.
 
-    controller: kpio-exact built with `max_delay_s` ≥ the estimator's longest candidate;
+    controller: kpio, kpo or kpio-exact built with `max_delay_s` ≥ the estimator's longest
+    candidate;
     initial_ticks: the delay run until the first estimate (within the estimator's range);
     keep_d: carry the observer's discrepancy over a switch (else it restarts at 0)."""
 
@@ -119,8 +133,8 @@ class AutoDelayController:
             self.switch = (self.controller.tau_ticks, target)
             self.switches += 1
             self.controller.set_delay(target)
-            if not self.keep_d:
-                self.controller.predictor.observer.d[:] = 0.0
+            if not self.keep_d and self.controller.predictor.d is not None:
+                self.controller.predictor.d[...] = 0.0
 
     # --- the delay --------------------------------------------------------------------------
     @property
@@ -133,7 +147,7 @@ class AutoDelayController:
     def running_target(self) -> int:
         """The delay the controller should run (ticks): the module docstring's table."""
         estimate = self.estimator.estimate_ticks
-        return self.initial_ticks if estimate is None else estimate
+        return self.initial_ticks if estimate is None else max(estimate, 1)
 
     def switch_event(self) -> dict:
         """The fields of the daemon's `delay_switch` event for this tick's switch (s)."""
@@ -170,13 +184,17 @@ class AutoDelayController:
 
 
 def build_auto_controller(model_file, cascade_gains, search: DelaySearch, command_scale,
-                          dt_s: float, initial_s: float, *, max_link_time_constant_s: float = 10.0,
+                          dt_s: float, initial_s: float, *, kind: str = "kpio",
+                          max_link_time_constant_s: float = MAX_LINK_TIME_CONSTANT_S,
                           keep_d: bool = True) -> AutoDelayController:
-    """kpio-exact for every delay of `search` and its estimator (`AxisModel.identify` on the
-    model file's model, ~0.15 s). command_scale (4,): the actuator's largest force per axis."""
+    """`kind` (kpio, kpo or kpio-exact) for every delay of `search` and its estimator
+    (`AxisModel.identify` on the model file's model, ~0.15 s). command_scale (4,): the
+    actuator's largest force per axis."""
     if model_file is None:
         raise ControllerBuildError("a delay estimated online needs a model file")
-    controller = build_controller("kpio-exact", model_file, cascade_gains, initial_s, dt_s=dt_s,
+    if kind not in AUTO_CONTROLLERS:
+        raise ControllerBuildError(f'"auto" runs one of {AUTO_CONTROLLERS}, not {kind!r}')
+    controller = build_controller(kind, model_file, cascade_gains, initial_s, dt_s=dt_s,
                                   max_link_time_constant_s=max_link_time_constant_s,
                                   max_delay_s=search.max_s)
     try:

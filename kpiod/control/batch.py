@@ -225,6 +225,19 @@ class ReliftedLinks:
         F[L.uv] = np.tile(F[L.nu.start:L.nu.start + 2], (2, 1))
         self._relift.run()
 
+    def set_row(self, row: int, eta: np.ndarray, nu: np.ndarray) -> None:
+        """Row `row` at x̄ = [η, ψᵛ(ν)] (η, ν (4,)), its d kept; no allocation."""
+        F, L = self.F, self._blocks
+        np.copyto(F[L.eta, row], eta)
+        np.copyto(F[L.nu, row], nu)
+        s = F[L.s, row]
+        np.subtract(nu, self._mean, out=s)
+        np.divide(s, self._std, out=s)
+        F[L.yaw, row] = eta[3]
+        np.copyto(F[L.uv.start:L.uv.start + 2, row], nu[0:2])
+        np.copyto(F[L.uv.start + 2:L.uv.stop, row], nu[0:2])
+        self._relift.run()
+
     def commands_reader(self, ring, lags: np.ndarray):
         """`lifted.ExtendedStates.commands_reader`, straight into F's command rows."""
         return ring.reader(lags, self._commands_rows, entry_axis=0)

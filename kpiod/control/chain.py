@@ -112,6 +112,9 @@ class ChainPredictor:
         self.prediction = self.y_links[n - 1]
         """ŷ[k+τ] = C_c z_n[k] (a view, updated in place)."""
         self.commands = RingBuffer(tau_ticks + 1, (4,))
+        self._newer = 0
+        """Every command read this many pushes newer than the lags built for τ (a `MovingChain`
+        running a shorter delay than it was built for)."""
         self._link_commands = links.commands_reader(self.commands, np.arange(n - 1, -1, -1) * h)
         self.references = None
         if h:
@@ -157,7 +160,11 @@ class ChainPredictor:
         """wᵢ[k+1] = A_e(ψᵢ) wᵢ[k] + B_e u[k − (n−i)h] + c_e − K_ei(ψᵢ) εᵢ[k] for every link,
         u[k] = `u_applied`, the command actually applied at tick k."""
         self.commands.push(u_applied)
-        self._link_commands.read()  # u[k − (n−i)h] into the links' commands
+        self._link_commands.read(self._newer)  # u[k − (n−i)h] into the links' commands
+        self._step_links()
+
+    def _step_links(self) -> None:
+        """The links' step from their commands: the innovation, the gain, eq. 20."""
         self._innovation()
         rot = self.links.heading()  # e^{iψᵢ}
         self._gain(rot)  # K_ei(ψᵢ) εᵢ into the links' correction
@@ -202,7 +209,7 @@ class ChainPredictor:
             self.model.observables.lift(y[4:8], self._reference_start0)
         for start, state in self._reference_starts:
             np.copyto(start, state)
-        self._reference_commands.read()
+        self._reference_commands.read(self._newer)
         self.references.run(self.d, self._reference_y)
 
     def _filter_velocity_innovation(self, eps: np.ndarray) -> None:

@@ -33,6 +33,7 @@ from kpiod.control.exact import ExactPredictor
 from kpiod.control.extended import extended_model
 from kpiod.control.latency import LatencyCompensation
 from kpiod.control.measured import MeasuredState
+from kpiod.control.moving_chain import MovingChain
 from kpiod.control.stability import LinkCheck, check_link, filtered_loop
 
 MAX_LINK_TIME_CONSTANT_S = ControllerConfig().max_link_time_constant_s
@@ -87,15 +88,17 @@ class Controller:
         return getattr(self.predictor, "max_tau", self.tau_ticks)
 
     def set_delay(self, tau_ticks: int) -> None:
-        """kpio-exact built with `max_delay_s`: predict `tau_ticks` ahead from the next tick on,
-        over the same history (the observer's state and the cascade's are kept)."""
+        """Built with `max_delay_s`: predict `tau_ticks` ahead from the next tick on, over the
+        same history (kpio-exact: the observer's state kept; kpio, kpo: link 1 kept, the others
+        restarted, `control/moving_chain.py`; the cascade's state kept)."""
         if not hasattr(self.predictor, "set_delay"):
-            raise ControllerBuildError(f"{self.name} cannot change its delay (a chain's links "
-                                       f"are designed for it)")
+            raise ControllerBuildError(f"{self.name} cannot change its delay (built for one "
+                                       f"delay: build it with max_delay_s)")
         self.predictor.set_delay(tau_ticks)
         if self.latency is not None:
             self.latency.set_delay(tau_ticks)
         self.tau_ticks = tau_ticks
+        self.n = getattr(self.predictor, "n", self.n) if self.name != "kpio-exact" else 1
 
     def step(self, y, valid, ref, engaged: bool = True, velocity_age: int = 0) -> np.ndarray:
         """y (8,), valid: the components fresh this tick (the estimator's innovation mask),
@@ -167,9 +170,10 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
     kpio and kpo run the propagated innovation (`control/chain.py`) with the design stored under
     "<name>/propagated/h<h>"; kpio-exact the h = 0 observer stored under "kpio-exact/h0".
     `compensate_latency`: roll each fresh DVL velocity forward by its age through the model
-    (`control/latency.py`; the default). `max_delay_s` (kpio-exact only): keep the history and
-    the rollout for delays up to this, so that `Controller.set_delay` can change τ in the loop
-    (`controller.assumed_delay_s = "auto"`, `control/auto_delay.py`)."""
+    (`control/latency.py`; the default). `max_delay_s`: keep the history and the rollouts for
+    delays up to this, so that `Controller.set_delay` can change τ in the loop
+    (`controller.assumed_delay_s = "auto"`, `control/auto_delay.py`); kpio and kpo then run a
+    `MovingChain` (links of the preferred length, the last one shorter; no fixed n)."""
     if name not in CONTROLLERS:
         raise ControllerBuildError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
     model = model_file.model if model_file is not None else None
@@ -179,8 +183,8 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
     tau, warning = delay_ticks(tau_s, dt)
     notes = [warning] if warning else []
     max_tau = None if max_delay_s is None else delay_ticks(max_delay_s, dt)[0]
-    if max_tau is not None and name != "kpio-exact":
-        raise ControllerBuildError(f"{name}: only kpio-exact changes its delay in the loop")
+    if max_tau is not None and name == "pid":
+        raise ControllerBuildError("pid has no delay to change")
     cascade = Cascade(cascade_gains, dt)
     if name == "pid":
         return Controller(name, MeasuredState(), cascade, tau, 1, notes=notes)
@@ -189,52 +193,53 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
     designs = model_file.extra_meta.get("designs", {})
     chain = name != "kpio-exact"
     stored = f"{name}/propagated" if chain else name
-    if not chain:
+    integral = name != "kpo"
+    moving = chain and max_tau is not None
+    if moving:  # links of h = the preferred length, the last one 1 … h (control/moving_chain.py)
+        if n is not None:
+            raise ControllerBuildError(f"{name}: a delay that moves has no fixed n")
+        if not 1 <= tau <= max_tau:
+            raise ControllerBuildError(f"{name}: τ = {tau} ticks outside [1, {max_tau}]")
+        h = moving_link_ticks(stored, designs)
+        lengths = range(1, h + 1)
+        n = -(-tau // h)
+    elif not chain:
         n, h = 1, 0
+        lengths = (0,)
     elif n is None:
         n = choose_n(stored, tau, designs)
         h = tau // n
+        lengths = (h,)
     else:
         if n < 1 or tau % n:
             raise ControllerBuildError(f"{name}: n = {n} does not divide τ = {tau} ticks")
         h = tau // n
-    key = design_key(stored, h)
-    meta = designs.get(key)
-    if meta is None:
-        raise ControllerBuildError(f"{name}: the model file has no gain design for h = {h} ticks "
-                                   f"(τ = {tau}, n = {n}); run `kpiod fit`, which designs them")
-    K_design = model_file.extra_arrays[key + "/K"]
-    K_full = model_file.extra_arrays[key + "/K_full"]
-    relift, integral = bool(meta["relift"]), name != "kpo"
-    ext = extended_model(model, relift=relift, integral=integral,
-                         propagated_h=h if chain else None)
-    if K_design.shape != (ext.size, 8):
-        raise ControllerBuildError(f"{key}: stored gain has shape {K_design.shape}, the model "
-                                   f"needs ({ext.size}, 8)")
-    beta = float(meta.get("velocity_innovation_filter", 0.0)) if chain else 0.0
-    shared = bool(meta.get("shared_discrepancy", False)) and chain and integral and n > 1
+        lengths = (h,)
+    links = {r: _checked_link(name, model, model_file, designs, stored, r, tau, n, chain, integral,
+                              dt, max_link_time_constant_s) for r in lengths}
+    link = links[h]
+    relift, beta, shared = link.relift, link.beta, link.shared and (moving or n > 1)
+    if any((other.relift, other.beta, other.shared) != (relift, beta, link.shared)
+           for other in links.values()):
+        raise ControllerBuildError(f"{name}: the stored designs for h = 1 … {h} differ in "
+                                   f"re-lifting, velocity innovation filter or discrepancy")
+    checks = [c for other in links.values() for c in other.checks(shared)]
+    check = max(checks, key=lambda c: c.radius)
     form = "propagated innovation" if chain else "PI observer at time k"
     if shared:
         form += ", one discrepancy"
-    what = f"{name} (n = {n}, h = {h}, {form}"
     try:
-        # links 2…n run the plain loop (with one discrepancy: the proportional loop of their
-        # z, d being link 1's); with β > 0 link 1 runs the filtered one: check both
-        checks = [check_link(ext.A, K_design @ ext.C, dt, max_link_time_constant_s, what + ")")]
-        if shared:
-            nz = ext.size - 8
-            checks.append(check_link(ext.A[:nz, :nz], K_design[:nz] @ ext.C[:, :nz], dt,
-                                     max_link_time_constant_s, what + ", links 2…n)"))
-        if beta:
-            checks.append(check_link(*filtered_loop(ext.A, K_design, ext.C, beta), dt,
-                                     max_link_time_constant_s,
-                                     what + f", link 1 with velocity innovation filter β = {beta})"))
-        check = max(checks, key=lambda c: c.radius)
-        if chain:
-            predictor = ChainPredictor(model, K_full, tau, n, integral=integral, relift=relift,
-                                       velocity_innovation_filter=beta, shared_discrepancy=shared)
+        if moving:
+            predictor = MovingChain(model, {r: other.K_full for r, other in links.items()}, h,
+                                    tau, max_tau, integral=integral, relift=relift,
+                                    velocity_innovation_filter=beta, shared_discrepancy=shared)
+            form += f", moving delay 1 … {max_tau} ticks"
+        elif chain:
+            predictor = ChainPredictor(model, link.K_full, tau, n, integral=integral,
+                                       relift=relift, velocity_innovation_filter=beta,
+                                       shared_discrepancy=shared)
         else:
-            predictor = ExactPredictor(model, K_full, tau, integral=True, relift=relift,
+            predictor = ExactPredictor(model, link.K_full, tau, integral=True, relift=relift,
                                        max_tau_ticks=max_tau)
     except ValueError as err:
         raise ControllerBuildError(str(err)) from err
@@ -244,3 +249,74 @@ def build_controller(name: str, model_file, cascade_gains: CascadeGains, tau_s: 
     latency = (LatencyCompensation(model, tau, max_tau_ticks=max_tau) if compensate_latency
                else None)
     return Controller(name, predictor, cascade, tau, n, checks=checks, notes=notes, latency=latency)
+
+
+def moving_link_ticks(stored: str, designs: dict) -> int:
+    """The link length h of a moving chain (`control/moving_chain.py`): PREFERRED_LINK_TICKS,
+    or the longest shorter one, with a stable stored design for every length 1 … h."""
+    h = 0
+    while h < PREFERRED_LINK_TICKS and (designs.get(design_key(stored, h + 1)) or {}).get(
+            "radius", 1.0) < 1.0:
+        h += 1
+    if h == 0:
+        raise ControllerBuildError(f"{stored}: no stable stored design for h = 1 tick; a delay "
+                                   f"that moves needs one for every link length 1 … h")
+    return h
+
+
+@dataclass
+class _Link:
+    """A stored link design, loaded and checked (`_checked_link`)."""
+
+    K_full: np.ndarray
+    relift: bool
+    beta: float
+    shared: bool
+    plain_check: LinkCheck
+    z_check: LinkCheck | None
+    filtered_check: LinkCheck | None
+
+    def checks(self, shared: bool) -> list[LinkCheck]:
+        return [c for c in (self.plain_check, self.z_check if shared else None,
+                            self.filtered_check) if c is not None]
+
+
+def _checked_link(name: str, model, model_file, designs: dict, stored: str, h: int, tau: int,
+                  n: int, chain: bool, integral: bool, dt: float,
+                  max_link_time_constant_s: float) -> _Link:
+    """The design stored for links of h ticks, checked: the plain link (links 2…n), with one
+    discrepancy the proportional loop of their z (d being link 1's), with β > 0 link 1 with
+    the filter's state."""
+    key = design_key(stored, h)
+    meta = designs.get(key)
+    if meta is None:
+        raise ControllerBuildError(f"{name}: the model file has no gain design for h = {h} ticks "
+                                   f"(τ = {tau}, n = {n}); run `kpiod fit`, which designs them")
+    K_design = model_file.extra_arrays[key + "/K"]
+    relift = bool(meta["relift"])
+    ext = extended_model(model, relift=relift, integral=integral,
+                         propagated_h=h if chain else None)
+    if K_design.shape != (ext.size, 8):
+        raise ControllerBuildError(f"{key}: stored gain has shape {K_design.shape}, the model "
+                                   f"needs ({ext.size}, 8)")
+    beta = float(meta.get("velocity_innovation_filter", 0.0)) if chain else 0.0
+    shared = bool(meta.get("shared_discrepancy", False)) and chain and integral
+    form = "propagated innovation" if chain else "PI observer at time k"
+    if shared:
+        form += ", one discrepancy"
+    what = f"{name} (n = {n}, h = {h}, {form}"
+    try:
+        plain = check_link(ext.A, K_design @ ext.C, dt, max_link_time_constant_s, what + ")")
+        z_check = filtered = None
+        if shared:
+            nz = ext.size - 8
+            z_check = check_link(ext.A[:nz, :nz], K_design[:nz] @ ext.C[:, :nz], dt,
+                                 max_link_time_constant_s, what + ", links 2…n)")
+        if beta:
+            filtered = check_link(*filtered_loop(ext.A, K_design, ext.C, beta), dt,
+                                  max_link_time_constant_s,
+                                  what + f", link 1 with velocity innovation filter β = {beta})")
+    except ValueError as err:
+        raise ControllerBuildError(str(err)) from err
+    return _Link(model_file.extra_arrays[key + "/K_full"], relift, beta, shared, plain, z_check,
+                 filtered)

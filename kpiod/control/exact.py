@@ -33,6 +33,8 @@ class ExactPredictor:
         """The longest τ `set_delay` accepts: the history and the rollout are built for it."""
         self.observer = ChainPredictor(model, gain, 0, 1, integral=integral, relift=relift,
                                        plain=plain)
+        self.d = self.observer.d
+        """The observer's discrepancy (1, 8), None without the integral state."""
         self.commands = RingBuffer(max(self.max_tau, 1), (4,))
         self.prediction = np.zeros(8)
         """ŷ[k+τ] from the measurement of tick k (updated in place by `observe`)."""

@@ -84,6 +84,11 @@ class ExtendedStates:
         self._nu[...] = nu
         self.model.observables.lift_batch(self._nu, self.psi)
 
+    def set_row(self, row: int, eta: np.ndarray, nu: np.ndarray) -> None:
+        """Row `row` at x̄ = [η, ψᵛ(ν)] (η, ν (4,)), its d kept."""
+        self.eta[row] = eta
+        self.model.observables.lift(nu, self.psi[row])
+
     def commands_reader(self, ring, lags: np.ndarray):
         """A lagged read of `ring` (a `RingBuffer` of commands) filling row i of `commands` with
         the entry lags[i] pushes ago."""

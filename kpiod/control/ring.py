@@ -70,7 +70,7 @@ class LaggedRead:
     def read(self, newer: int = 0) -> np.ndarray:
         """Fill out; `newer` > 0 reads every entry that many pushes newer than its lag says
         (lags − newer, each ≥ 0: the caller's delay shorter than the one the lags were built
-        for)."""
+        for), `newer` < 0 that many pushes older (lags − newer below the depth)."""
         table = self._table
         return self._flat.take(table[(self._ring.head + newer) % len(table)], out=self._out,
                                mode="clip")

@@ -142,7 +142,7 @@ class Core:
                     model_file, cascade_gains(config),
                     DelaySearch(min_s=c.delay_min_s, max_s=c.delay_max_s),
                     RcActuator(config.autopilot.mode).force_max, self.dt, c.delay_initial_s,
-                    max_link_time_constant_s=c.max_link_time_constant_s)
+                    kind=c.kind, max_link_time_constant_s=c.max_link_time_constant_s)
             return build_controller(
                 c.kind, model_file, cascade_gains(config), c.assumed_delay_s,
                 n=c.n_predictors or None, dt_s=self.dt,

@@ -50,7 +50,7 @@ from kpiod import DT_S
 from kpiod.analysis import metrics
 from kpiod.config import AutopilotConfig, Config, ControllerConfig
 from kpiod.control.actuator import RcActuator
-from kpiod.control.auto_delay import AutoDelayController
+from kpiod.control.auto_delay import AUTO_CONTROLLERS, AutoDelayController
 from kpiod.control.cascade import cascade_gains
 from kpiod.control.delay_estimator import AxisModel, DelayEstimator, DelaySearch
 from kpiod.core import Core, Rx, Tx
@@ -82,9 +82,9 @@ def daemon_config(scenario: Scenario, sim: SimConfig) -> Config:
     c = scenario.controller
     delay = {"assumed_delay_s": scenario.assumed_delay_s}
     if scenario.delay_auto:
-        if c.kind != "kpio-exact":
+        if c.kind not in AUTO_CONTROLLERS:
             raise ScenarioError(f'{scenario.source}: $.controller.assumed_delay_s: "auto" runs '
-                                f"kpio-exact, not {c.kind}")
+                                f"one of {', '.join(AUTO_CONTROLLERS)}, not {c.kind}")
         delay = {"assumed_delay_s": "auto", "delay_min_s": c.delay_search_s[0],
                  "delay_max_s": c.delay_search_s[1], "delay_initial_s": c.delay_initial_s}
     controller = replace(ControllerConfig(), **delay,

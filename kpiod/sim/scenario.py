@@ -15,7 +15,7 @@
     [controller]                   # all optional: --controller overrides kind
     kind = "kpio"                  # kpio | kpo | pid | kpio-exact | oracle
     assumed_delay_s = 2.0          # the delay the predictor assumes (default: plant.delay_s),
-                                   # or "auto" (ours: kpio-exact follows the online estimate
+                                   # or "auto" (ours: the predictor follows the online estimate
                                    # over delay_search_s, docs/delay.md)
     n_predictors = 10              # links in the chain, τ/n whole (default: the fastest design)
     estimate_delay = true          # (ours) run the online delay estimator alongside (monitor)
@@ -89,9 +89,9 @@ class ControllerSpec:
 
     kind: ControllerKind = key("kpio", "The controller (--controller overrides it).")
     assumed_delay_s: float | Literal["auto"] | None = key(
-        None, "The delay the predictor assumes (default: plant.delay_s), or \"auto\": kpio-exact "
-        "follows the online estimate over delay_search_s (`Scenario.delay_auto`).", "s", 0.0,
-        10.0)
+        None, "The delay the predictor assumes (default: plant.delay_s), or \"auto\": the "
+        "predictor (kpio, kpo, kpio-exact) follows the online estimate over delay_search_s "
+        "(`Scenario.delay_auto`).", "s", 0.0, 10.0)
     n_predictors: int | None = key(None, "Links in the chain, τ/n whole (default: the fastest "
                                    "design).", "", 1, None)
     estimate_delay: bool = key(False, "Run the online delay estimator alongside (monitor).")
