@@ -149,6 +149,19 @@ def test_the_controller_runs_the_initial_delay_until_the_estimate_then_the_estim
     assert np.all(np.abs(tr.requested[:tr.ticks]) <= LIMITS)
 
 
+def test_kpio_decides_on_the_smooth_commands_of_a_heave_step():
+    """Table 2's T2 (z 3 → 5 m) at τ = 1 s: kpio's commands change smoothly; with kpio-exact's
+    8 s memory its estimator never reached the margin (decision 0044), with the chain's 16 s it
+    locks."""
+    text = AUTO.replace('"kpio-exact"', '"kpio"').replace("goal = [1.0, 0.5, 3.5, 0.0]",
+                                                          "goal = [0.0, 0.0, 5.0, 0.0]")
+    result = run_task(parse_scenario(text.format(delay=1.0, duration=25.0, plant="", seed=2)),
+                      0, MODEL_FILE)
+    d, tr = result.delay, result.trace
+    assert d["lock_s"] is not None and d["lock_s"] <= 15.0 and d["final_ticks"] == 25, d
+    assert result.failsafe is None and np.all(np.abs(tr.requested[:tr.ticks]) <= LIMITS)
+
+
 @pytest.mark.parametrize("kind", ["kpio-exact", "kpio"])
 def test_after_a_step_of_the_delay_the_controller_follows_within_30_s_inside_the_limits(kind):
     result = auto_run(2.0, 24.0, "delay_step_at_s = 12.0\ndelay_step_to_s = 3.0", kind=kind)

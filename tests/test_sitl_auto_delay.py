@@ -1,4 +1,5 @@
-"""The daemon with `assumed_delay_s = "auto"` flying the SITL over real sockets (the shell in
+"""The daemon with `assumed_delay_s = "auto"` (kpio-exact, and kpio's moving chain) flying the
+SITL over real sockets (the shell in
 lockstep, tools/make_captures.py): it runs its initial delay (2 s) until the first estimate,
 then the SITL's delay to the tick, and says so
 in `ctl status`, NAMED_VALUE_FLOAT and the recording (a `delay_switch` event, the controller
@@ -23,8 +24,8 @@ from tests.conftest import load_make_captures
 TAU_S = 1.0
 
 
-@pytest.fixture(scope="module")
-def flight(tmp_path_factory):
+@pytest.fixture(scope="module", params=["kpio-exact", "kpio"])
+def flight(tmp_path_factory, request):
     """25 s of the SITL at τ = 1 s: engage at 6 s, the set-point step of the nominal capture at
     7 s; the core, its status every second, the recording."""
     tool = load_make_captures()
@@ -33,7 +34,7 @@ def flight(tmp_path_factory):
     sitl = tool._sitl(faults, 0, TAU_S)
     out = tmp_path_factory.mktemp("auto") / "auto.kprec"
     with tempfile.TemporaryDirectory(prefix="kpiod-auto-") as directory:
-        shell, recorder, core = tool._shell(Path(directory), sitl, "kpio-exact",
+        shell, recorder, core = tool._shell(Path(directory), sitl, request.param,
                                             assumed_delay_s="auto")
         statuses = []
         try:

@@ -7,8 +7,8 @@ n ∈ {1, 2, 5, 10, 25, 50} with τ = 50 ticks, at the paper's sizes (N = 10: 2 
 m = 4); numpy bytes allocated per step (tracemalloc's numpy domain); and the EDMD fit time on
 88,000 samples. `shipped_step_us` times what the daemon runs — each controller built by
 `build_controller` from the packaged model (kpio and kpo: n = 10, h = 5), and
-`kpio-exact-auto`, `assumed_delay_s = "auto"` (control/auto_delay.py: the estimator and
-kpio-exact kept for 5 s, running 2 s);
+`kpio-auto` and `kpio-exact-auto`, `assumed_delay_s = "auto"` (control/auto_delay.py: the
+estimator and the controller kept for 5 s, running 2 s; kpio's moving chain steps its 25 links);
 `delay_estimator_step_us` times `DelayEstimator.observe` + `advance` (control/delay_estimator.py:
 121 candidate delays, 0.2–5 s, the per-axis model identified from the packaged model), timed in
 the same interleaved rounds. Timings are wall-clock on a shared machine: compare within a run.
@@ -90,10 +90,12 @@ def shipped_controllers(tau_s: float = TAU * DT_S):
     from kpiod.model.modelfile import load_model
 
     model_file = load_model(PACKAGED_MODEL)
-    auto = build_auto_controller(model_file, CascadeGains(), DelaySearch(),
-                                 RcActuator().force_max, DT_S, tau_s)
+    auto = [(f"{kind}-auto", build_auto_controller(model_file, CascadeGains(), DelaySearch(),
+                                                   RcActuator().force_max, DT_S, tau_s,
+                                                   kind=kind))
+            for kind in ("kpio", "kpio-exact")]
     return [*((name, build_controller(name, model_file, CascadeGains(), tau_s))
-              for name in ("kpio", "kpo", "kpio-exact")), ("kpio-exact-auto", auto)]
+              for name in ("kpio", "kpo", "kpio-exact")), *auto]
 
 
 class DelayEstimatorCase:
@@ -178,7 +180,7 @@ def run(args) -> int:
     for key, ctl in cases:
         drive(ctl, 200)
         if key[0] == "step_us" and (key[1] not in ("kpio", "kpo") or key[2] == "10") or \
-                key[0] == "delay_estimator_step_us" or key[1] == "kpio-exact-auto":
+                key[0] == "delay_estimator_step_us" or key[1].endswith("-auto"):
             label = "delay_estimator" if key[0] == "delay_estimator_step_us" else key[1]
             result["numpy_bytes_per_step"][label] = numpy_bytes_per_step(ctl, 2000)[0]
     pooled = {key: [] for key, _ in cases}

@@ -49,6 +49,16 @@ from kpiod.control.delay_estimator import AxisModel, DelayEstimator, DelaySearch
 SEARCHING, FOLLOWING, FAULT = "searching", "following", "fault"
 AUTO_CONTROLLERS = ("kpio", "kpo", "kpio-exact")
 """The controllers whose delay can follow the estimate."""
+ESTIMATOR_MEMORY_S = {"kpio": 16.0, "kpo": 16.0, "kpio-exact": DelaySearch().memory_s}
+"""The estimator's memory (s) with each controller: a chain's commands change more smoothly than
+kpio-exact's, so each second brings less evidence between the candidates, and over 8 s it did
+not reach the decision's margin on half of the Table-2 tasks (docs/decisions/
+0044-kpio-follows-auto.md)."""
+
+
+def delay_search(kind: str, min_s: float, max_s: float) -> DelaySearch:
+    """The estimator's settings for "auto" with controller `kind` over [min_s, max_s] s."""
+    return DelaySearch(min_s=min_s, max_s=max_s, memory_s=ESTIMATOR_MEMORY_S[kind])
 
 
 class AutoDelayController:

@@ -43,10 +43,9 @@ import math
 from kpiod import RATE_HZ
 from kpiod.config import Config, ticks
 from kpiod.control.actuator import RcActuator
-from kpiod.control.auto_delay import AutoDelayController, build_auto_controller
+from kpiod.control.auto_delay import AutoDelayController, build_auto_controller, delay_search
 from kpiod.control.cascade import cascade_gains
 from kpiod.control.controller import ControllerBuildError, build_controller
-from kpiod.control.delay_estimator import DelaySearch
 from kpiod.control.identification import axes_from_mask
 from kpiod.control.thrusters import ThrusterAllocator
 from kpiod.core.command import CommandStage
@@ -140,7 +139,7 @@ class Core:
             if c.assumed_delay_s == "auto":
                 return build_auto_controller(
                     model_file, cascade_gains(config),
-                    DelaySearch(min_s=c.delay_min_s, max_s=c.delay_max_s),
+                    delay_search(c.kind, c.delay_min_s, c.delay_max_s),
                     RcActuator(config.autopilot.mode).force_max, self.dt, c.delay_initial_s,
                     kind=c.kind, max_link_time_constant_s=c.max_link_time_constant_s)
             return build_controller(
