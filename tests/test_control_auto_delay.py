@@ -164,7 +164,8 @@ def test_kpio_decides_on_the_smooth_commands_of_a_heave_step():
 
 @pytest.mark.parametrize("kind", ["kpio-exact", "kpio"])
 def test_after_a_step_of_the_delay_the_controller_follows_within_30_s_inside_the_limits(kind):
-    result = auto_run(2.0, 24.0, "delay_step_at_s = 12.0\ndelay_step_to_s = 3.0", kind=kind)
+    # 33 s after the step: kpio's estimator, with its 16 s memory, relocks in 17 s here
+    result = auto_run(2.0, 45.0, "delay_step_at_s = 12.0\ndelay_step_to_s = 3.0", kind=kind)
     d, tr = result.delay, result.trace
     assert d["relock_s"] is not None and d["relock_s"] <= 30.0, d
     assert d["final_ticks"] == 75 and d["controller_switches"] >= 1  # 2 s is the initial delay

@@ -209,7 +209,8 @@ def print_paper52(rows) -> None:
                     else f"never in {locks.count(None)}")
             why = "; ".join(f"{r['task']}: {r['why']}" for r in runs if r["why"])
             print(f"| {tau:g} | {mode} | {sum(r['success'] for r in runs)}/{len(runs)} | "
-                  f"{_f(worst[0], '.3f')} ({worst[1]}) | {', '.join(over) or 'none'} | {lock} | "
+                  f"{_f(worst[0], '.3f')}{f' ({worst[1]})' if worst[1] else ''} | "
+                  f"{', '.join(over) or 'none'} | {lock} | "
                   f"{why or '—'} |")
     print()
 

@@ -98,7 +98,7 @@ class Controller:
         if self.latency is not None:
             self.latency.set_delay(tau_ticks)
         self.tau_ticks = tau_ticks
-        self.n = getattr(self.predictor, "n", self.n) if self.name != "kpio-exact" else 1
+        self.n = getattr(self.predictor, "n", self.n)  # a moving chain: the links it runs
 
     def step(self, y, valid, ref, engaged: bool = True, velocity_age: int = 0) -> np.ndarray:
         """y (8,), valid: the components fresh this tick (the estimator's innovation mask),

@@ -1,7 +1,8 @@
 """A kpio/kpo chain whose delay moves in the loop (`controller.assumed_delay_s = "auto"`).
 
-Built once for the longest delay τ_max of the search: n_max = ⌈τ_max/h⌉ links of h ticks (the
-stored design closest to `controller.PREFERRED_LINK_TICKS`), a command history of τ_max. A
+Built once for the longest delay τ_max of the search: n_max = ⌈τ_max/h⌉ links of h ticks
+(`controller.moving_link_ticks`: PREFERRED_LINK_TICKS, shorter when a design for a shorter link
+is missing), a command history of τ_max. A
 delay τ (1 … τ_max ticks) runs the first n = ⌈τ/h⌉ links: links 1 … n−1 of h ticks, as the
 chain of `control/chain.py` runs them, and a last link of h_n = τ − (n−1)h ∈ 1 … h ticks with
 the stored design for h_n. Link i still estimates x[k + H_i] (H_i = i·h, H_n = τ) and is fed
@@ -16,9 +17,9 @@ the lags of τ_max, shifted, and mean nothing): the per-tick work and the memory
 `set_delay(τ)` (after a tick's `advance`): the lags, the last link's gain and the prediction
 (link n's output) move to τ, and links 2 … n restart at their propagated references over the
 new delay's commands, in order — link i at link i−1 rolled h_i steps over the commands it is
-fed from the next tick on, with its own d — so that every link's innovation is zero at the
-switch (bumpless to first order). Link 1 and the discrepancy d are kept (link 1 estimates
-x[k + h] whatever τ is; d is the model's discrepancy, a current's among it); without one
+fed from the next tick on, with its own d — so that none of them sees an innovation on the
+next tick (bumpless to first order). Link 1 and the discrepancy d are kept (link 1 estimates
+x[k + h] whatever τ ≥ h is; d is the model's discrepancy, a current's among it); without one
 discrepancy for the chain, a link that was not running takes the d of the link before it.
 """
 
