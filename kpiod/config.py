@@ -256,9 +256,11 @@ class ControllerConfig:
         "0018-delayed-form-removed.md); the key is still read so that older files and "
         "recordings load.")
     assumed_delay_s: float | Literal["auto"] = _key(
-        2.0, "Input delay τ the predictors see ahead (whole ticks), or \"auto\": the "
+        "auto", "Input delay τ the predictors see ahead (whole ticks), or \"auto\": the "
         "controller (kpio, kpo or kpio-exact) follows the delay estimated online within "
-        "[delay_min_s, delay_max_s], starting at delay_initial_s (docs/delay.md).", "s", 0, 10)
+        "[delay_min_s, delay_max_s], starting at delay_initial_s (docs/delay.md; the default "
+        "by the robustness matrix, docs/decisions/0045-auto-by-default.md; pid ignores it).",
+        "s", 0, 10)
     delay_min_s: float = _key(0.2, "With assumed_delay_s = \"auto\": the shortest delay searched "
                               "(whole ticks; an estimate on it, other than 0, is a fault: the "
                               "delay may be shorter).", "s", 0, 10)
@@ -568,8 +570,7 @@ def _check_delay(c: ControllerConfig, rate: float) -> None:
                               f"({c.assumed_delay_s} s at {rate} Hz)")
         return
     if c.kind == "pid":
-        raise ConfigError('$.controller.assumed_delay_s: "auto" moves a predictor\'s delay '
-                          '(kpio, kpo or kpio-exact); pid predicts nothing')
+        return  # pid predicts nothing: no delay to follow, and "auto" (the default) is idle
     if c.n_predictors:
         raise ConfigError('$.controller.n_predictors: has no meaning with assumed_delay_s = '
                           '"auto"; leave it 0')

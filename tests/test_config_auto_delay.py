@@ -34,13 +34,16 @@ def test_auto_is_read_with_every_predictor(kind):
     assert (c.kind, c.assumed_delay_s) == (kind, "auto")
 
 
+def test_pid_takes_the_default_auto_and_ignores_it():
+    c = parse_config(HEAD + 'kind = "pid"\n').controller
+    assert (c.kind, c.assumed_delay_s) == ("pid", "auto")
+
+
 @pytest.mark.parametrize("text, message", [
     ('assumed_delay_s = "fast"', "$.controller.assumed_delay_s: expected float or one of 'auto', "
                                  "got str 'fast'"),
     ("assumed_delay_s = true", "$.controller.assumed_delay_s: expected float or one of 'auto'"),
     ("assumed_delay_s = 11", "$.controller.assumed_delay_s: 11.0 outside [0, 10] s"),
-    ('assumed_delay_s = "auto"\nkind = "pid"', '"auto" moves a predictor\'s delay (kpio, kpo or '
-                                               "kpio-exact); pid predicts nothing"),
     ('assumed_delay_s = "auto"\ndelay_min_s = 0\ndelay_initial_s = 0.02',
      "$.controller.delay_initial_s: 0.02 s is less than one tick"),
     ('assumed_delay_s = "auto"\nn_predictors = 5', "$.controller.n_predictors: has no meaning"),
@@ -84,3 +87,17 @@ def test_a_scenario_takes_auto_and_starts_at_its_initial_delay():
     with pytest.raises(ScenarioError, match=r"delay_search_s\[1\]: 3.01 s is not a whole"):
         parse_scenario(SCENARIO.format(controller='assumed_delay_s = "auto"\n'
                                                   "delay_search_s = [0.4, 3.01]"))
+
+
+def test_the_default_core_runs_kpio_following_the_delay_and_pid_ignores_it():
+    """Decision 0045: "auto" with kpio by default; pid takes the same default and builds."""
+    from kpiod import DT_S
+    from kpiod.config import PACKAGED_MODEL
+    from kpiod.control.auto_delay import AutoDelayController
+    from kpiod.core import Core
+    from kpiod.model.modelfile import load_model
+
+    core = Core(parse_config(HEAD + "allow_sim_model = true\n"), load_model(PACKAGED_MODEL, DT_S))
+    assert isinstance(core.controller, AutoDelayController) and core.controller.name == "kpio"
+    pid = Core(parse_config(HEAD + 'kind = "pid"\n'), None).controller
+    assert pid.name == "pid" and not isinstance(pid, AutoDelayController)

@@ -207,9 +207,10 @@ def test_a_waypoint_outside_the_geofence_is_refused():
 
 
 def test_n_predictors_must_divide_the_delay():
-    assert error_of(HEAD + "[controller]\nn_predictors = 7\n").startswith(
+    fixed = HEAD + "[controller]\nassumed_delay_s = 2.0\n"
+    assert error_of(fixed + "n_predictors = 7\n").startswith(
         "$.controller.n_predictors: 7 does not divide τ = 50 ticks")
-    assert parse_config(HEAD + "[controller]\nn_predictors = 10\n").controller.n_predictors == 10
+    assert parse_config(fixed + "n_predictors = 10\n").controller.n_predictors == 10
 
 
 def test_a_mission_file_is_inlined_relative_to_the_config(tmp_path):

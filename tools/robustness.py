@@ -3,7 +3,7 @@
     .venv/bin/python tools/robustness.py [--size full|reduced] [--jobs 2] [--model FILE]
                                          [--tasks T1,T2,T3,T4] [--duration-s 120]
 
-Every controller (kpio, kpio-exact, kpo, kpio-exact with the "auto" delay and the oracle) on the
+Every controller (kpio, kpio-exact, kpo, kpio-exact and kpio with the "auto" delay, the oracle) on the
 four Table-2 tasks of scenarios/robustness.toml (120 s each), one thing varied at a time from the
 nominal plant (true delay 2 s, still water, nominal mass, 16 V):
 
@@ -15,7 +15,8 @@ nominal plant (true delay 2 s, still water, nominal mass, 16 V):
 - the delay stepping 2 → 3 s at 40 s (scenarios/robustness_delay_step.toml) and jittering
   ±0.2 s per command with 5 % loss (scenarios/robustness_jitter.toml);
 - and, outside the matrix's totals, the 52 tests of scenarios/paper_52.toml with kpio assuming
-  0.7–1.3 × the true 2 s, beside the oracle (issue 12: ≥ 51/52, each within 1.10 × the oracle).
+  0.7–1.3 × the true 2 s and with kpio's "auto" starting there, beside the oracle (issue 12:
+  ≥ 51/52, each within 1.10 × the oracle).
 
 Per cell: the tasks solved (success on the true state, `kpiod/sim/metrics.py`), NRMSE over the
 oracle's on the same task and plant (mean over the solved tasks), the steady error (the largest
@@ -87,6 +88,7 @@ class Column:
 
 COLUMNS = (Column("kpio", "kpio"), Column("kpio-exact", "kpio-exact"), Column("kpo", "kpo"),
            Column("kpio-exact, auto", "kpio-exact", (("assumed_delay_s", "auto"),)),
+           Column("kpio, auto", "kpio", (("assumed_delay_s", "auto"),)),
            Column("oracle", "oracle"))
 
 
@@ -144,7 +146,7 @@ GROUPS = (
           ("jitter",), "robustness_jitter.toml"),
     Group("assumed_delay_52", "The 52 tests, assumed delay (true 2 s)", "× true",
           (0.7, 0.85, 1.0, 1.15, 1.3), (0.7, 1.3), "paper_52.toml", tuple(range(52)),
-          ("kpio", "oracle")),
+          ("kpio", "kpio, auto", "oracle")),
 )
 
 

@@ -136,14 +136,15 @@ class Core:
                                      "controller.allow_sim_model = true for a simulator")
         c = config.controller
         try:
-            if c.assumed_delay_s == "auto":
+            if c.assumed_delay_s == "auto" and c.kind != "pid":
                 return build_auto_controller(
                     model_file, cascade_gains(config),
                     delay_search(c.kind, c.delay_min_s, c.delay_max_s),
                     RcActuator(config.autopilot.mode).force_max, self.dt, c.delay_initial_s,
                     kind=c.kind, max_link_time_constant_s=c.max_link_time_constant_s)
             return build_controller(
-                c.kind, model_file, cascade_gains(config), c.assumed_delay_s,
+                c.kind, model_file, cascade_gains(config),
+                0.0 if c.assumed_delay_s == "auto" else c.assumed_delay_s,
                 n=c.n_predictors or None, dt_s=self.dt,
                 max_link_time_constant_s=c.max_link_time_constant_s)
         except (ControllerBuildError, ValueError, KeyError) as err:
