@@ -527,7 +527,8 @@ def page(args, cells, done, wall_s, task_wall, ran_now, columns, tasks, groups) 
         "The Table-2 tasks of every row group but the 52 tests (their own section, last):", "",
         *overall_lines, "",
         f"Most tasks solved over the whole matrix: {ranking(ranked)}. Why the shipped default is "
-        "what it is: docs/decisions/0232-default-by-robustness.md.", "",
+        "what it is: docs/decisions/0232-default-by-robustness.md and "
+        "0045-auto-by-default.md.", "",
         ]
     if spectra:
         lines += ["## The hold at nominal", "",
