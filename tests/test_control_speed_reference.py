@@ -53,7 +53,9 @@ def scene(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return y, valid, u
 
 
-def predictions(predictor) -> np.ndarray:
+def predictions(predictor, switches: dict[int, int] | None = None) -> np.ndarray:
+    """ŷ[k+τ] over the scene; with `switches` (tick → delay in ticks) the delay is moved after
+    that tick's advance."""
     y0, _, u0 = scene(0)
     predictor.reset(y0, u0)
     out = np.zeros((TICKS, 8))
@@ -62,6 +64,8 @@ def predictions(predictor) -> np.ndarray:
         predictor.observe(y, valid)
         out[k] = predictor.prediction
         predictor.advance(u)
+        if switches and k in switches:
+            predictor.set_delay(switches[k])
     return out
 
 
@@ -333,21 +337,6 @@ SWITCHES = {60: 53, 120: 3, 180: 77, 240: 125}
 grid, below one link, back up, to the longest."""
 
 
-def moving_predictions(predictor) -> np.ndarray:
-    """`predictions` with the delay moved at `SWITCHES`."""
-    y0, _, u0 = scene(0)
-    predictor.reset(y0, u0)
-    out = np.zeros((TICKS, 8))
-    for k in range(TICKS):
-        y, valid, u = scene(k)
-        predictor.observe(y, valid)
-        out[k] = predictor.prediction
-        predictor.advance(u)
-        if k in SWITCHES:
-            predictor.set_delay(SWITCHES[k])
-    return out
-
-
 def shipped_moving(name: str):
     return build_controller(name, load_model(SHIPPED), CascadeGains(), 2.0,
                             max_delay_s=5.0).predictor
@@ -372,7 +361,7 @@ def test_a_moving_chain_predicts_what_its_plain_form_predicts_across_switches(na
     plain = PlainMovingChain(fast.model, fast.gains, fast.h, fast.tau, fast.max_tau,
                              fast.integral, fast.relift,
                              fast.velocity_innovation_filter, fast.shared_discrepancy)
-    got, want = moving_predictions(fast), moving_predictions(plain)
+    got, want = predictions(fast, SWITCHES), predictions(plain, SWITCHES)
     assert np.all(np.isfinite(want)) and np.ptp(want[:, 0]) > 0.1, f"{name}: the scene should move it"
     scale = np.maximum(np.abs(want).max(axis=0), 1e-3)
     worst = np.max(np.abs(got - want) / scale)
