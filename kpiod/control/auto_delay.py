@@ -56,9 +56,16 @@ not reach the decision's margin on half of the Table-2 tasks (docs/decisions/
 0044-kpio-follows-auto.md)."""
 
 
+ESTIMATOR_MARGIN_LL = {"kpio": 14.0, "kpo": 14.0, "kpio-exact": DelaySearch().margin_ll}
+"""The log-likelihood lead (over 16 s with a chain) a challenger needs before the estimate moves
+to it: with 20 one of the 52 tests at τ = 4 s (x+4) locked only after 43 s; 14 decided every
+replayed run within 8.7 s with no wrong decision (docs/decisions/0046-chain-margin.md)."""
+
+
 def delay_search(kind: str, min_s: float, max_s: float) -> DelaySearch:
     """The estimator's settings for "auto" with controller `kind` over [min_s, max_s] s."""
-    return DelaySearch(min_s=min_s, max_s=max_s, memory_s=ESTIMATOR_MEMORY_S[kind])
+    return DelaySearch(min_s=min_s, max_s=max_s, memory_s=ESTIMATOR_MEMORY_S[kind],
+                       margin_ll=ESTIMATOR_MARGIN_LL[kind])
 
 
 class AutoDelayController:
