@@ -8,8 +8,6 @@ summary's τ and τ̂)."""
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import pytest
@@ -31,26 +29,17 @@ def flight(tmp_path_factory, request):
     tool = load_make_captures()
     faults = [{"fault": "topside_engage", "at_s": 6.0},
               {**tool.NOMINAL[1], "at_s": 7.0}]
-    sitl = tool._sitl(faults, 0, TAU_S)
-    out = tmp_path_factory.mktemp("auto") / "auto.kprec"
-    with tempfile.TemporaryDirectory(prefix="kpiod-auto-") as directory:
-        shell, recorder, core = tool._shell(Path(directory), sitl, request.param,
-                                            assumed_delay_s="auto")
-        statuses = []
-        try:
-            shell.scheduler.start()
-            for k in range(round(25.0 / DT_S)):
-                shell.step()
-                if k % 25 == 0:
-                    statuses.append((k, core.status()))
-            shell.request_stop()
-            while not shell.step():
-                pass
-        finally:
-            shell.close()
-            sitl.close()
-        os.replace(recorder.path, out)
-    return core, statuses, out
+    statuses, cores = [], []
+
+    def look(k, core):
+        if k % 25 == 0:
+            statuses.append((k, core.status()))
+        cores[:] = [core]
+
+    out = tool.capture(tmp_path_factory.mktemp("auto") / "auto.kprec", 25.0, faults,
+                       controller=request.param, delay_s=TAU_S, assumed_delay_s="auto",
+                       on_tick=look)
+    return cores[0], statuses, out
 
 
 def _frames(path: Path, channel: int):

@@ -166,18 +166,21 @@ def _sitl(faults: list[dict], seed: int, delay_s: float, signing_key: bytes | No
 
 def capture(out: Path, flight_s: float, faults: list[dict], *, controller: str = "kpo",
             seed: int = 0, delay_s: float = SimConfig().delay_s,
-            assumed_delay_s: float = 2.0) -> Path:
+            assumed_delay_s: float | str = 2.0, on_tick=None) -> Path:
     """Fly the SITL (input delay ``delay_s``) with the real shell for ``flight_s`` s, the
     controller assuming ``assumed_delay_s``, stop it as SIGTERM does, and move the recording
-    to ``out``."""
+    to ``out``. ``on_tick(k, core)`` is called after each flown tick k (a test's look at the
+    core)."""
     sitl = _sitl(faults, seed, delay_s)
     with tempfile.TemporaryDirectory(prefix="kpiod-capture-") as directory:
-        shell, recorder, _ = _shell(Path(directory), sitl, controller,
-                                    assumed_delay_s=assumed_delay_s)
+        shell, recorder, core = _shell(Path(directory), sitl, controller,
+                                       assumed_delay_s=assumed_delay_s)
         try:
             shell.scheduler.start()
-            for _ in range(round(flight_s / DT_S)):
+            for k in range(round(flight_s / DT_S)):
                 shell.step()
+                if on_tick is not None:
+                    on_tick(k, core)
             shell.request_stop()
             while not shell.step():
                 pass
